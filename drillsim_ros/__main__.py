@@ -1,0 +1,39 @@
+"""``python -m drillsim_ros <exe> [args]``: the same entry points ``ros2 run drillsim_ros <exe>`` runs."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# executable name -> "module:function"; setup.py's console_scripts are generated from this table.
+EXECUTABLES: dict[str, tuple[str, str]] = {
+    "sim": ("drillsim_ros.nodes.sim", "real-time simulator node (topics in/out, MCAP recording)"),
+    "replay": ("drillsim_ros.nodes.replay", "republish a recorded MCAP on its topics with /clock"),
+    "sweep": ("drillsim_ros.nodes.sweep", "stability-sweep service node"),
+    "stability_map": ("drillsim_ros.sweep.cli", "offline stability map (CSV, PNG, JSON)"),
+    "diagnose": ("drillsim_ros.diagnosis.cli", "diagnose a measured record against the model"),
+    "reproduce": ("drillsim_ros.reproduction.cli", "reproduce the paper's results"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: python -m drillsim_ros <executable> [args] [--help]", "", "executables:"]
+    lines += [f"  {name:14s} {help_}" for name, (_, help_) in EXECUTABLES.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in EXECUTABLES:
+        print(f"unknown executable {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(EXECUTABLES[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""Stateful simulator object around the stepping kernel: P operating points advanced together.
+
+    sim = Simulator(build_rom(cfg), HystereticLaw(), n_points=1)
+    sim.reset(omega_top_rad_s=rpm_to_rad_s(120), wob_n=245e3)
+    trace = sim.advance(steps=2000, record_every=1)   # 1 s of sim time
+
+Status instead of silent failure: ``advance`` returns the per-point status array and never
+raises for numerical trouble; a point that blows up is frozen with status != STATUS_OK and its
+outputs must not be used (``ok`` tells which are good).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernel
+from .config import TopDriveConfig
+from .laws import BitRockLaw
+from .rom import ReducedOrderModel
+
+__all__ = ["DT_PAPER_S", "SCHEMES", "STATUS_TEXT", "Simulator", "Trace"]
+
+DT_PAPER_S = 5e-4
+SCHEMES = {"paper": kernel.SCHEME_PAPER, "implicit": kernel.SCHEME_IMPLICIT_BIT}
+STATUS_TEXT = {
+    kernel.STATUS_OK: "ok",
+    kernel.STATUS_NONFINITE: "non-finite state (NaN/inf)",
+    kernel.STATUS_RUNAWAY: f"bit speed beyond {kernel.SPEED_LIMIT_RAD_S:g} rad/s (blow-up)",
+    kernel.STATUS_NO_ROOT: "implicit bit-speed equation did not converge",
+}
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Recorded channels, each of shape (n_records, P): SI units (s, rad/s, rad, rad/s^2, N m)."""
+
+    time_s: np.ndarray
+    top_speed_rad_s: np.ndarray
+    bit_angle_rad: np.ndarray
+    bit_speed_rad_s: np.ndarray
+    bit_accel_rad_s2: np.ndarray
+    bit_torque_nm: np.ndarray
+    surface_torque_nm: np.ndarray
+
+    @classmethod
+    def from_buffer(cls, rec: np.ndarray) -> Trace:
+        c = kernel
+        return cls(rec[:, :, c.CH_TIME], rec[:, :, c.CH_TOP_SPEED], rec[:, :, c.CH_BIT_ANGLE],
+                   rec[:, :, c.CH_BIT_SPEED], rec[:, :, c.CH_BIT_ACCEL], rec[:, :, c.CH_BIT_TORQUE],
+                   rec[:, :, c.CH_SURFACE_TORQUE])
+
+    def point(self, i: int = 0) -> Trace:
+        """The trace of point ``i`` with shape (n_records, 1)."""
+        return Trace(*(getattr(self, f)[:, i:i + 1] for f in self.__dataclass_fields__))
+
+    @staticmethod
+    def concatenate(traces: list[Trace]) -> Trace:
+        return Trace(*(np.concatenate([getattr(t, f) for t in traces])
+                       for f in Trace.__dataclass_fields__))
+
+
+class Simulator:
+    """P independent operating points of one string and one bit/rock law.
+
+    Parameters: rom, law; ``dt`` [s] (default the paper's 5e-4); ``scheme`` ``'implicit'``
+    (default, see kernel) or ``'paper'`` (Sec. 4 explicit Euler); ``top_drive`` speed-loop model;
+    ``n_points``; ``parallel`` uses all cores for large P.
+    """
+
+    def __init__(self, rom: ReducedOrderModel, law: BitRockLaw, *, dt: float = DT_PAPER_S,
+                 scheme: str = "implicit", top_drive: TopDriveConfig | None = None,
+                 n_points: int = 1, parallel: bool | None = None) -> None:
+        if scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {sorted(SCHEMES)}, got {scheme!r}")
+        if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
+            raise ValueError(f"dt must be in (0, 0.01] s, got {dt}")
+        if int(n_points) < 1:
+            raise ValueError("n_points must be >= 1")
+        self.rom = rom
+        self.dt = float(dt)
+        self.scheme = scheme
+        self.top_drive = top_drive or TopDriveConfig()
+        self.n_points = int(n_points)
+        self._parallel = (self.n_points >= 16) if parallel is None else bool(parallel)
+        self._kernel = kernel.advance_parallel if self._parallel else kernel.advance_serial
+        self._rom_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+            rom.stiffness, rom.damping, rom.phi_bit, rom.phi_top, rom.rigid_load))
+        romc = np.zeros(kernel.ROM_SIZE)
+        romc[kernel.ROM_K_TOP] = rom.top_element_stiffness
+        romc[kernel.ROM_STATIC_T] = rom.surface_static_t
+        romc[kernel.ROM_STATIC_W] = rom.surface_static_w
+        self._romc = romc
+        self.set_law(law)
+        m = rom.n_modes
+        self.q = np.zeros((self.n_points, m))
+        self.v = np.zeros((self.n_points, m))
+        self.s = np.zeros((self.n_points, kernel.S_SIZE))
+        self.status = np.zeros(self.n_points, dtype=np.int64)
+        self.stats = np.zeros((self.n_points, kernel.ST_SIZE))
+        self._empty_rec = np.zeros((0, self.n_points, kernel.CH_SIZE))
+        self.reset(0.0, 0.0)
+
+    # -- configuration -------------------------------------------------------------------------
+    def set_law(self, law: BitRockLaw) -> None:
+        self.law = law
+        self._law = law.packed()
+
+    # -- state -----------------------------------------------------------------------------------
+    def reset(self, omega_top_rad_s: float | np.ndarray, wob_n: float | np.ndarray,
+              points: np.ndarray | None = None) -> None:
+        """Paper initial condition (Eq. 3, 6, 10): string at rest, top drive at Omega, time 0.
+
+        ``points`` (index array) resets only those points.
+        """
+        idx = slice(None) if points is None else np.asarray(points)
+        om = np.broadcast_to(np.asarray(omega_top_rad_s, float), (self.n_points,))[idx]
+        wob = np.broadcast_to(np.asarray(wob_n, float), (self.n_points,))[idx]
+        self.q[idx] = 0.0
+        self.v[idx] = self.rom.initial_modal_velocity(om)
+        s = np.zeros((np.size(om), kernel.S_SIZE))
+        s[:, kernel.S_OMEGA_TOP] = om
+        s[:, kernel.S_OMEGA_SET] = om
+        s[:, kernel.S_WOB] = wob
+        s[:, kernel.S_BIT_SPEED] = om + self.v[idx] @ self.rom.phi_bit  # ~0 (truncation)
+        self.s[idx] = s
+        self.status[idx] = kernel.STATUS_OK
+        self.reset_stats(points)
+
+    def set_setpoints(self, omega_set_rad_s: float | np.ndarray | None = None,
+                      wob_n: float | np.ndarray | None = None) -> None:
+        """Top-drive speed setpoint [rad/s] (reached through the top-drive model) and WOB [N]."""
+        if omega_set_rad_s is not None:
+            self.s[:, kernel.S_OMEGA_SET] = omega_set_rad_s
+        if wob_n is not None:
+            self.s[:, kernel.S_WOB] = wob_n
+
+    def reset_stats(self, points: np.ndarray | None = None) -> None:
+        idx = slice(None) if points is None else np.asarray(points)
+        self.stats[idx] = 0.0
+        self.stats[idx, kernel.ST_MIN_BIT_SPEED] = np.inf
+        self.stats[idx, kernel.ST_MAX_BIT_SPEED] = -np.inf
+
+    # -- stepping --------------------------------------------------------------------------------
+    def advance(self, steps: int, record_every: int = 0) -> Trace | None:
+        """Advance ``steps`` steps; with ``record_every`` = k > 0 return a Trace every k steps."""
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError("steps must be >= 0")
+        if record_every > 0:
+            rec = np.full((steps // record_every, self.n_points, kernel.CH_SIZE), np.nan)
+        else:
+            rec = self._empty_rec
+        td = self.top_drive
+        self._kernel(self.q, self.v, self.s, self.status, self.stats, *self._rom_arrays,
+                     self._romc, self._law, self.dt, steps, SCHEMES[self.scheme],
+                     td.time_constant_s, td.max_acceleration_rad_s2, rec, max(record_every, 1))
+        return Trace.from_buffer(rec) if record_every > 0 else None
+
+    # -- outputs (shape (P,), SI) ---------------------------------------------------------------
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == kernel.STATUS_OK
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.s[:, kernel.S_TIME]
+
+    @property
+    def top_speed_rad_s(self) -> np.ndarray:
+        return self.s[:, kernel.S_OMEGA_TOP]
+
+    @property
+    def top_angle_rad(self) -> np.ndarray:
+        return self.s[:, kernel.S_THETA_TOP]
+
+    @property
+    def bit_speed_rad_s(self) -> np.ndarray:
+        return self.s[:, kernel.S_BIT_SPEED]
+
+    @property
+    def bit_accel_rad_s2(self) -> np.ndarray:
+        return self.s[:, kernel.S_BIT_ACCEL]
+
+    @property
+    def bit_torque_nm(self) -> np.ndarray:
+        return self.s[:, kernel.S_BIT_TORQUE]
+
+    @property
+    def bit_angle_rad(self) -> np.ndarray:
+        return self.top_angle_rad + self.q @ self.rom.phi_bit
+
+    @property
+    def surface_torque_nm(self) -> np.ndarray:
+        return self.rom.surface_torque(self.q, self.bit_torque_nm,
+                                       self.s[:, kernel.S_OMEGA_TOP_DOT])
+
+    def severity(self) -> np.ndarray:
+        """SS = (w_max - w_min) / (2 Omega) since the last ``reset_stats`` (Sec. 4), shape (P,)."""
+        st = self.stats
+        om = np.abs(self.s[:, kernel.S_OMEGA_SET])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (st[:, kernel.ST_MAX_BIT_SPEED] - st[:, kernel.ST_MIN_BIT_SPEED]) / (2.0 * om)
+
+    def mean_bit_torque_nm(self) -> np.ndarray:
+        st = self.stats
+        return st[:, kernel.ST_SUM_BIT_TORQUE] / np.maximum(st[:, kernel.ST_STEPS], 1.0)

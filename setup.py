@@ -1,0 +1,44 @@
+"""ament_python package: ``pip install .`` or ``colcon build`` both work (see README)."""
+
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+package_name = "drillsim_ros"
+# one table of executables (drillsim_ros/__main__.py) drives console_scripts
+executables = ["sim", "replay", "sweep", "stability_map", "diagnose", "reproduce"]
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
+        (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/config", sorted(str(p) for p in Path("config").glob("*.yaml"))),
+    ],
+    python_requires=">=3.10",
+    install_requires=[
+        "ros-jazzy-rclpy[fastrtps]",
+        "ros-jazzy-common-interfaces",
+        "numpy>=1.24",
+        "scipy>=1.10",
+        "numba>=0.59",
+        "mcap>=1.1",
+        "pyyaml>=6",
+        "matplotlib>=3.7",
+        "tqdm>=4.60",
+        "dask[distributed]>=2024.1",
+    ],
+    extras_require={
+        "test": ["pytest>=7", "rosbags>=0.11", "mcap-ros2-support>=0.5", "ruff"],
+    },
+    zip_safe=False,
+    maintainer="drillsim_ros developers",
+    maintainer_email="drillsim@example.invalid",
+    description="Real-time torsional drill-string simulator with hysteretic bit/rock law (ROS 2)",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [f"{exe} = drillsim_ros.entry:{exe}" for exe in executables],
+    },
+)
