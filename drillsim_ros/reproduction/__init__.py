@@ -1,0 +1,1 @@
+"""Reproduction of the paper's results (``python -m drillsim_ros reproduce``)."""

@@ -1,0 +1,103 @@
+"""``python -m drillsim_ros reproduce``: reproduce the paper's numbers and figures.
+
+Writes ``OUT/reproduction.md`` and PNGs in ``OUT/figures/`` (OUT defaults to ``docs``), and with
+``--json FILE`` the computed numbers. The JSON's top level holds the paper's explicit scheme (what
+the paper computed); ``default_stepper`` holds the same keys for the project's default stepper.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..model import load_string_config
+from ..model.config import ConfigError
+from . import cases, figures
+from .report import write_report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m drillsim_ros reproduce", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("docs"), help="output directory (default: docs)")
+    p.add_argument("--json", type=Path, default=None, help="write the computed numbers to FILE")
+    p.add_argument("--no-maps", action="store_true", help="skip the SS maps (Figs. 12-13)")
+    p.add_argument("--no-convergence", action="store_true",
+                   help="skip the ROM-vs-full-FE convergence study (about 1-2 min)")
+    p.add_argument("--string-config", type=Path, default=None, help="string YAML (default: paper)")
+    return p
+
+
+def _log(msg: str) -> None:
+    print(f"[reproduce] {msg}", file=sys.stderr, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = load_string_config(args.string_config)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    figdir = args.out / "figures"
+    figdir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    res: dict = {"config": cfg}
+
+    _log("natural frequencies and mesh split")
+    res["freqs"] = cases.natural_frequencies(cfg)
+    res["split_scan"] = cases.mesh_split_scan(cfg)
+
+    _log("Fig. 11 runs (both schemes)")
+    runs = {scheme: {k: cases.run_case(cfg, law, scheme) for k, law in cases.MODELS.items()}
+            for scheme in ("paper", "implicit")}
+    res["runs"] = runs
+    res["implied_h"] = {scheme: {k: cases.implied_hysteresis(r, cases.MODELS[k])
+                                 for k, r in by.items()} for scheme, by in runs.items()}
+    figures.fig11(runs, figdir / "fig11_bit_speed.png")
+    for key in ("hysteretic_14", "hysteretic_56", "reversible"):
+        figures.stick_phase({s: runs[s][key] for s in runs}, figdir / f"stick_phase_{key}.png",
+                            f"{figures.LABELS[key]}: bit torque, paper explicit scheme vs default")
+
+    _log("unit and damping alternatives")
+    res["units"] = cases.unit_alternatives(cfg)
+    res["damping"] = cases.damping_alternatives(cfg)
+
+    if not args.no_convergence:
+        _log("convergence: ROM m = 2..30 vs full FE (Radau)")
+        conv = cases.convergence(cfg, [2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30])
+        res["convergence"] = conv
+        figures.convergence_plot(conv, figdir / "convergence.png")
+
+    if not args.no_maps:
+        rpm = np.arange(50.0, 160.0 + 1e-9, 5.0)
+        wob_kn = np.linspace(22.0, 267.0, 25)
+        maps = {}
+        for key, law in cases.MODELS.items():
+            _log(f"SS map {key} ({rpm.size} x {wob_kn.size} points, 150 s)")
+            maps[key] = cases.stability_map(cfg, law, rpm, wob_kn)
+        res["maps"] = (rpm, wob_kn, maps)
+        figures.ss_maps(maps, rpm, wob_kn, figdir / "ss_maps.png")
+
+    res["wall_s"] = time.perf_counter() - t_start
+    res["machine"] = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+    write_report(res, args.out / "reproduction.md")
+    _log(f"wrote {args.out / 'reproduction.md'} ({res['wall_s']:.0f} s)")
+
+    if args.json:
+        def numbers(scheme: str) -> dict:
+            by = runs[scheme]
+            return {"stick_slip_hz": {k: r.stick_slip_hz for k, r in by.items()},
+                    "max_bit_speed_ratio": {k: r.max_speed_ratio for k, r in by.items()}}
+
+        out = {"natural_frequencies_hz": [float(f) for f in res["freqs"]], **numbers("paper"),
+               "default_stepper": numbers("implicit")}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=2))
+    return 0

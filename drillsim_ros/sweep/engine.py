@@ -1,0 +1,177 @@
+"""Stability-map engine: SS of a chunk of (surface RPM, WOB) points with ONE batched Simulator.
+
+Every chunk is stepped by the project's one kernel (``drillsim_ros.model.Simulator`` with
+``n_points = len(chunk)``); no per-step history is kept, only the kernel's running min/max of
+the bit speed, so memory is O(chunk) regardless of ``sim_time_s``.
+
+Settling (how the transient is made to be gone). Each point starts from the paper's initial
+condition (Eq. 10, string at rest, top drive at Omega), is advanced ``settle_time_s`` (default
+100 s of 150 s, as in the paper-sized runs), then SS (Sec. 4: (w_max - w_min) / (2 Omega)) is taken
+over the remaining window. The window is split in two halves with their own min/max; the map
+value is the SS of the whole window (max of maxima, min of minima) and a point whose two half-window
+SS differ by more than ``max(0.05, 0.1 * SS)``, or fall on different sides of 0.5, is flagged
+*unsettled* (counted and listed in summary.json), never silently trusted. The slowest free decay
+(mode 1, zeta = 0.095, 0.13 Hz) has a time constant of ~13 s, so 100 s is ~8 time constants.
+
+Numerical failure: a point whose ``Simulator.status`` is not OK gets SS = NaN and keeps its
+status code; it is reported as such, never as a number.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..model import DT_PAPER_S, Simulator, build_rom, load_string_config, make_law, rpm_to_rad_s
+from ..model import kernel as _k
+from ..model.laws import PAPER
+from ..model.simulator import STATUS_TEXT
+
+__all__ = ["MODELS", "ChunkResult", "SweepCancelled", "SweepSpec", "run_chunk", "unsettled_mask"]
+
+MODELS = ("reversible", "hysteretic")
+SS_STABLE_LIMIT = 0.5  # Sec. 4: SS < 0.5 is stable
+SLICE_STEPS = 2000     # steps per kernel call (1 s at dt = 5e-4): cancel/progress granularity
+
+
+class SweepCancelled(RuntimeError):
+    """The sweep was cancelled before this chunk finished."""
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What every grid point simulates (SI; times in s, speeds via RPM only at the grid boundary).
+
+    ``model`` 'reversible' is the paper's fitted model 1 (Eq. 12, H = 0) and ignores beta1/beta2;
+    'hysteretic' is Eq. 12 + Eq. 13 with ``beta1`` (0.14 model 2, 0.56 model 3) and ``beta2``.
+    """
+
+    model: str = "hysteretic"
+    beta1: float = 0.14
+    beta2: float = PAPER["beta2"]
+    sim_time_s: float = 150.0
+    settle_time_s: float = 100.0
+    string_config: str | None = None
+    dt_s: float = DT_PAPER_S
+    scheme: str = "implicit"
+
+    def validate(self) -> SweepSpec:
+        """Raise ValueError with a clear message if anything is out of range; returns self."""
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
+        for name in ("beta1", "beta2", "sim_time_s", "settle_time_s", "dt_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite")
+        if not 0.0 <= self.beta1 < 1.0:
+            raise ValueError(f"beta1 must be in [0, 1), got {self.beta1:g}")
+        if self.beta2 < 0.0:
+            raise ValueError(f"beta2 must be >= 0, got {self.beta2:g}")
+        if not 0.0 < self.sim_time_s <= 3600.0:
+            raise ValueError(f"sim_time_s must be in (0, 3600] s, got {self.sim_time_s:g}")
+        if not 0.0 <= self.settle_time_s < self.sim_time_s:
+            raise ValueError(f"settle_time_s must be in [0, sim_time_s), got {self.settle_time_s:g}")
+        if self.window_steps < 2:
+            raise ValueError("sim_time_s - settle_time_s must cover at least 2 steps")
+        make_law(self.model, beta1=self.beta1, beta2=self.beta2)  # law's own checks
+        return self
+
+    @property
+    def settle_steps(self) -> int:
+        return int(round(self.settle_time_s / self.dt_s))
+
+    @property
+    def total_steps(self) -> int:
+        return int(round(self.sim_time_s / self.dt_s))
+
+    @property
+    def window_steps(self) -> int:
+        return self.total_steps - self.settle_steps
+
+    def law(self):
+        if self.model == "reversible":
+            return make_law("reversible")
+        return make_law("hysteretic", beta1=self.beta1, beta2=self.beta2)
+
+    def describe(self) -> dict:
+        d = asdict(self)
+        d["law"] = self.law().name
+        d["law_params"] = self.law().params()
+        return d
+
+
+@functools.lru_cache(maxsize=4)
+def _rom_and_top_drive(string_config: str | None):
+    cfg = load_string_config(string_config)
+    return build_rom(cfg), cfg.top_drive
+
+
+@dataclass
+class ChunkResult:
+    """SS over the window and over its two halves, and the kernel status, each shape (n,)."""
+
+    ss: np.ndarray
+    ss_first: np.ndarray
+    ss_second: np.ndarray
+    status: np.ndarray
+    point_steps: int = 0
+    status_text: dict[int, str] = field(default_factory=lambda: dict(STATUS_TEXT))
+
+
+def _advance(sim: Simulator, steps: int, cancel: Callable[[], bool] | None) -> None:
+    done = 0
+    while done < steps:
+        if cancel is not None and cancel():
+            raise SweepCancelled("sweep cancelled")
+        n = min(SLICE_STEPS, steps - done)
+        sim.advance(n)
+        done += n
+
+
+def run_chunk(spec: SweepSpec, rpm: np.ndarray, wob_kn: np.ndarray,
+              cancel: Callable[[], bool] | None = None, parallel: bool = False) -> ChunkResult:
+    """Simulate the points (rpm[i] RPM, wob_kn[i] kN), shapes (n,), with one Simulator(n_points=n).
+
+    ``parallel`` selects the kernel's threaded variant (default: the serial one; executors run one
+    chunk per core). Raises SweepCancelled if ``cancel()`` becomes true.
+    """
+    rpm = np.ascontiguousarray(rpm, dtype=float).ravel()
+    wob_n = np.ascontiguousarray(wob_kn, dtype=float).ravel() * 1e3
+    n = rpm.size
+    rom, top_drive = _rom_and_top_drive(spec.string_config)
+    sim = Simulator(rom, spec.law(), dt=spec.dt_s, scheme=spec.scheme, top_drive=top_drive,
+                    n_points=n, parallel=parallel)
+    omega = np.asarray(rpm_to_rad_s(rpm), dtype=float)
+    sim.reset(omega, wob_n)  # Eq. 10 initial condition, constant surface speed
+    _advance(sim, spec.settle_steps, cancel)
+    half = spec.window_steps // 2
+    sim.reset_stats()
+    _advance(sim, half, cancel)
+    lo1 = sim.stats[:, _k.ST_MIN_BIT_SPEED].copy()
+    hi1 = sim.stats[:, _k.ST_MAX_BIT_SPEED].copy()
+    ss1 = sim.severity()
+    sim.reset_stats()
+    _advance(sim, spec.window_steps - half, cancel)
+    lo2 = sim.stats[:, _k.ST_MIN_BIT_SPEED]
+    hi2 = sim.stats[:, _k.ST_MAX_BIT_SPEED]
+    ss2 = sim.severity()
+    ss = (np.maximum(hi1, hi2) - np.minimum(lo1, lo2)) / (2.0 * np.abs(omega))  # Sec. 4
+    status = sim.status.copy()
+    bad = status != _k.STATUS_OK
+    for a in (ss, ss1, ss2):
+        a[bad | ~np.isfinite(a)] = np.nan
+    status[~bad & ~np.isfinite(ss)] = _k.STATUS_NONFINITE
+    return ChunkResult(ss=ss, ss_first=ss1, ss_second=ss2, status=status,
+                       point_steps=int(n) * spec.total_steps)
+
+
+def unsettled_mask(ss_first: np.ndarray, ss_second: np.ndarray) -> np.ndarray:
+    """Points whose two half-window SS disagree (see module docstring); NaN points are not counted."""
+    a, b = np.asarray(ss_first), np.asarray(ss_second)
+    with np.errstate(invalid="ignore"):
+        diff = np.abs(a - b) > np.maximum(0.05, 0.1 * np.maximum(a, b))
+        side = (a >= SS_STABLE_LIMIT) != (b >= SS_STABLE_LIMIT)
+    return (diff | side) & np.isfinite(a) & np.isfinite(b)

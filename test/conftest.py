@@ -1,0 +1,70 @@
+"""Test-wide setup. DDS stays on loopback and every test run gets its own ROS domain.
+
+Both variables are set here, before anything imports rclpy, and are inherited by every node
+subprocess the tests start (``start_exe``).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+os.environ.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+
+def exe_env() -> dict[str, str]:
+    """Environment for node subprocesses: this run's domain, loopback discovery, repo importable."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@pytest.fixture
+def start_exe(tmp_path: Path) -> Iterator:
+    """Start ``python -m drillsim_ros <args...>`` as a subprocess; killed at teardown.
+
+    Returns the Popen; stdout/stderr go to files in tmp_path (``proc.log_path``).
+    """
+    procs: list[subprocess.Popen] = []
+
+    def _start(*args: str, cwd: Path | None = None) -> subprocess.Popen:
+        log = tmp_path / f"exe{len(procs)}_{args[0]}.log"
+        fh = open(log, "wb")  # noqa: SIM115 - closed with the process
+        p = subprocess.Popen([sys.executable, "-m", "drillsim_ros", *args], cwd=cwd or REPO,
+                             env=exe_env(), stdout=fh, stderr=subprocess.STDOUT)
+        p.log_path = log  # type: ignore[attr-defined]
+        procs.append(p)
+        return p
+
+    yield _start
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+
+def wait_for(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
+    """Poll ``predicate`` until true or timeout; returns its last value."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return bool(predicate())
