@@ -114,33 +114,40 @@ def _law_with_slope(p, w, a, wob, inv_dt):
 def solve_bit_speed(p, w_star, c, w_prev, wob, dt, w_guess):
     """Root of F(w) = w + c T(w, (w - w_prev)/dt) - w_star (see module docstring).
 
-    Returns (w, T, iterations); iterations < 0 if not converged.
+    Safeguarded Newton (rtsafe): the bracket [w* - c T_max, w* + c T_max] always holds the root;
+    a Newton step that leaves it or does not halve the previous step is replaced by bisection, so
+    the iteration converges even where F is not smooth (|w|^b4 at w = 0, relay-like H).
+    Converged when the correction is below 1e-11 (1 + |w|) rad/s. Returns (w, T, iterations);
+    iterations < 0 if the bracket did not shrink to 1e-9 rad/s.
     """
     tb = p[LAW_TMAX_PER_N] * wob
     lo = w_star - c * tb
     hi = w_star + c * tb
     inv_dt = 1.0 / dt
     w = min(max(w_guess, lo), hi)
-    tol = 1e-12 * (1.0 + abs(w_star))
+    dx_old = hi - lo
     for it in range(_NEWTON_MAX_IT):
         t, dt_dw = _law_with_slope(p, w, (w - w_prev) * inv_dt, wob, inv_dt)
         f = w + c * t - w_star
-        if abs(f) <= tol:
+        if f == 0.0:
             return w, t, it + 1
         if f > 0.0:
             hi = w
         else:
             lo = w
         slope = 1.0 + c * dt_dw
-        w_new = w - f / slope if slope > 0.0 else 0.5 * (lo + hi)
-        if not (lo < w_new < hi):
+        step = f / slope if slope > 0.0 else 2.0 * dx_old
+        w_new = w - step
+        if not (lo < w_new < hi) or abs(step) > 0.5 * dx_old:
             w_new = 0.5 * (lo + hi)
-        if hi - lo <= 4e-16 * (1.0 + abs(w)):
-            t = law_torque(p, w_new, (w_new - w_prev) * inv_dt, wob)
-            return w_new, t, it + 1
+            step = w - w_new
+        dx_old = abs(step)
+        if dx_old <= 1e-11 * (1.0 + abs(w)):
+            # converged: return the evaluated point, so T = T(w, a) exactly; |F(w)| <= 1e-11 rad/s
+            return w, t, it + 1
         w = w_new
     t = law_torque(p, w, (w - w_prev) * inv_dt, wob)
-    return w, t, -1
+    return w, t, (_NEWTON_MAX_IT if hi - lo < 1e-9 else -1)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

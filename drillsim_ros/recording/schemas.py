@@ -75,7 +75,7 @@ def _interface_file(pkg: str, ns: str, name: str, ext: str) -> Path:
         + ", ".join(str(p / "share") for p in share_prefixes()))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load_msg(msg_type: str) -> tuple[str, tuple[str, ...]]:
     """(.msg text, sorted dependency names as written) for a type in either spelling."""
     pkg, ns, name = split_type(msg_type)
@@ -89,7 +89,7 @@ def _load_msg(msg_type: str) -> tuple[str, tuple[str, ...]]:
     return text, tuple(sorted(deps))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def full_definition(msg_type: str) -> str:
     """Complete ``ros2msg`` definition of ``msg_type`` exactly as rosbag2 writes it to MCAP.
 
@@ -110,7 +110,7 @@ def full_definition(msg_type: str) -> str:
     return append(normalize_type(msg_type), 50)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def type_hash(msg_type: str) -> str:
     """REP-2011 type hash ``RIHS01_<hex>`` of ``msg_type``; empty string if not installed."""
     pkg, ns, name = split_type(msg_type)
@@ -125,7 +125,7 @@ def type_hash(msg_type: str) -> str:
     return ""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_class(msg_type: str) -> type:
     """The rclpy message class for ``pkg/msg/Name`` (imports ``pkg.msg``); ImportError if absent."""
     pkg, ns, name = split_type(msg_type)

@@ -169,7 +169,14 @@ explicit scheme cannot go much beyond m ≈ 35 at this Δt (Euler on a damped mo
             a(f"| {NAMES[k]} | {int(np.sum(ss < 0.5))} of {ss.size} | {np.nanmax(ss):.2f} | "
               f"{ss[0, -1]:.2f} | {ss[-1, 0]:.2f} |")
         a("\n![maps](figures/ss_maps.png)\n")
-        a("The paper's qualitative findings can be checked in the table: hysteresis enlarges the "
-          "stable region (more points with SS < 0.5 for model 3) and raises the worst SS at low "
-          "speed / high WOB.\n")
+        n_stable = {k: int(np.sum(ss < 0.5)) for k, ss in by.items()}
+        n_failed = sum(int(np.sum(np.isnan(ss))) for ss in by.values())
+        bigger = n_stable["hysteretic_56"] > max(n_stable["reversible"], n_stable["hysteretic_14"])
+        worse = np.nanmax(by["hysteretic_56"]) > np.nanmax(by["reversible"])
+        a(f"Paper (Sec. 4): model 3 has a bigger stable region than models 1 and 2 — here "
+          f"{'yes' if bigger else 'no'} ({n_stable['hysteretic_56']} vs {n_stable['reversible']} and "
+          f"{n_stable['hysteretic_14']} stable points); and higher SS at low speed / high WOB — here "
+          f"{'yes' if worse else 'no'} (max SS {np.nanmax(by['hysteretic_56']):.2f} vs "
+          f"{np.nanmax(by['reversible']):.2f}). Failed points (numerical status not OK, shown blank): "
+          f"{n_failed}.\n")
     path.write_text("\n".join(L))

@@ -38,7 +38,7 @@ SS_STABLE_LIMIT = 0.5  # Sec. 4: SS < 0.5 is stable
 SLICE_STEPS = 2000     # steps per kernel call (1 s at dt = 5e-4): cancel/progress granularity
 
 
-class SweepCancelled(RuntimeError):
+class SweepCancelled(RuntimeError):  # noqa: N818 - a state, not a fault
     """The sweep was cancelled before this chunk finished."""
 
 
@@ -81,11 +81,11 @@ class SweepSpec:
 
     @property
     def settle_steps(self) -> int:
-        return int(round(self.settle_time_s / self.dt_s))
+        return round(self.settle_time_s / self.dt_s)
 
     @property
     def total_steps(self) -> int:
-        return int(round(self.sim_time_s / self.dt_s))
+        return round(self.sim_time_s / self.dt_s)
 
     @property
     def window_steps(self) -> int:

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-__all__ = ["GridError", "MAX_AXIS_POINTS", "MAX_GRID_POINTS", "arange_inclusive", "parse_axis",
+__all__ = ["MAX_AXIS_POINTS", "MAX_GRID_POINTS", "GridError", "arange_inclusive", "parse_axis",
            "validate_axis"]
 
 MAX_AXIS_POINTS = 10_000
@@ -33,7 +33,7 @@ def arange_inclusive(start: float, stop: float, step: float, name: str = "axis")
     if stop < start:
         raise GridError(f"{name}: stop ({stop:g}) must be >= start ({start:g})")
     span = (stop - start) / step
-    n = int(math.floor(span + _ON_GRID_RTOL * max(1.0, span))) + 1
+    n = math.floor(span + _ON_GRID_RTOL * max(1.0, span)) + 1
     if n > MAX_AXIS_POINTS:
         raise GridError(f"{name}: {n} values exceed the limit of {MAX_AXIS_POINTS}")
     values = start + step * np.arange(n, dtype=float)

@@ -83,12 +83,12 @@ def summary(m: StabilityMap) -> dict:
     unsettled = m.unsettled
     finite = m.ss[np.isfinite(m.ss)]
     spec = m.spec
+    hyst = spec.model == "hysteretic"
     return {
         "grid": {"rpm": m.rpm.tolist(), "wob_kn": m.wob_kn.tolist(), "n_rpm": int(m.rpm.size),
                  "n_wob": int(m.wob_kn.size), "n_points": int(m.n_points), "layout": "rpm-major"},
-        "model": {"name": spec.model, "law": spec.law().name, "beta1": spec.beta1 if spec.model == "hysteretic"
-                  else None, "beta2": spec.beta2 if spec.model == "hysteretic" else None,
-                  "params": spec.law().params()},
+        "model": {"name": spec.model, "law": spec.law().name, "beta1": spec.beta1 if hyst else None,
+                  "beta2": spec.beta2 if hyst else None, "params": spec.law().params()},
         "sim_time_s": spec.sim_time_s,
         "settle_time_s": spec.settle_time_s,
         "dt_s": spec.dt_s,
@@ -107,10 +107,11 @@ def summary(m: StabilityMap) -> dict:
         "n_failed": int(failed.sum()),
         "failed": [{"rpm": float(R[i, j]), "wob_kn": float(W[i, j]), "status": int(m.status[i, j]),
                     "reason": STATUS_TEXT.get(int(m.status[i, j]), "unknown")}
-                   for i, j in zip(*np.nonzero(failed))],
+                   for i, j in np.argwhere(failed)],
         "n_unsettled": int(unsettled.sum()),
-        "unsettled": [{"rpm": float(R[i, j]), "wob_kn": float(W[i, j]), "ss_first_half": float(m.ss_first[i, j]),
-                       "ss_second_half": float(m.ss_second[i, j])} for i, j in zip(*np.nonzero(unsettled))],
+        "unsettled": [{"rpm": float(R[i, j]), "wob_kn": float(W[i, j]),
+                       "ss_first_half": float(m.ss_first[i, j]), "ss_second_half": float(m.ss_second[i, j])}
+                      for i, j in np.argwhere(unsettled)],
     }
 
 

@@ -1,0 +1,329 @@
+"""Nonlinear least-squares fits of the bit/rock laws on the slip phases, with the measurement model.
+
+Laws are evaluated only through ``drillsim_ros.model.laws`` objects' ``torque()`` (the project's
+single law implementation; speed RPM / acceleration rad/s^2 conversions live there).
+
+Prediction of the measured torque for a model (``ModelSpec``):
+
+    P = S_W[ A + b0 B ],   B = L_tau[ T_law(w, a, W; b0 = 1) ]  on slip samples, 0 elsewhere,
+                           A = measured torque outside slip (stick), lag initial-state response inside,
+
+with S_W the centred W-sample moving average estimated from the data (cycles.py): smoothing the
+prediction like the data removes the curvature bias that the chain adds away from the transitions
+(1/2 T'' var(w) over the window); the transitions themselves are excluded (the guard).
+L_tau is the first-order sensor lag (``sensor_lag``; identity otherwise), started from the measured
+torque at each slip onset. b0 enters linearly and is solved in closed form (variable projection):
+one b0 for the record, or one per cycle (``rock_variability``). b1 is held at the paper's 938:
+on slip samples tanh(b1 x) = 1 to machine precision, so it is not identifiable there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import lfilter
+
+from drillsim_ros.model.laws import PAPER, WOB_REF_N, BitRockLaw, FlexibleLaw, HystereticLaw, ReversibleLaw
+
+from .cycles import Segmentation, _runs
+from .io import Record
+from .synthetic import centred_smooth
+
+__all__ = ["CAUSES", "Data", "Fit", "ModelSpec", "fit_model", "heldout_errors", "law_of", "prepare"]
+
+CAUSES = ("shape", "hysteresis", "sensor_lag", "rock_variability")
+B1_FIXED = PAPER["b1"]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Which causes the model includes (a subset of CAUSES)."""
+
+    causes: frozenset[str] = frozenset()
+
+    def with_(self, cause: str) -> ModelSpec:
+        return ModelSpec(self.causes | {cause})
+
+    def without(self, cause: str) -> ModelSpec:
+        return ModelSpec(self.causes - {cause})
+
+    @property
+    def law_name(self) -> str:
+        base = "eq12" if "shape" in self.causes else "eq11"
+        return base + ("+eq13" if "hysteresis" in self.causes else "")
+
+    @property
+    def label(self) -> str:
+        return "+".join(["baseline", *[c for c in CAUSES if c in self.causes]])
+
+    def names(self) -> list[str]:
+        """Names of the nonlinear parameters, in vector order."""
+        n = ["log_b2", "log_b3"]
+        if "shape" in self.causes:
+            n += ["b4", "log_b5_minus_b4"]
+        if "hysteresis" in self.causes:
+            n += ["beta1", "log_beta2"]
+        if "sensor_lag" in self.causes:
+            n += ["log_tau_s"]
+        return n
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = [np.log(1e-6), np.log(1e-7)], [np.log(1e3), np.log(1e3)]
+        if "shape" in self.causes:
+            lo += [0.05, np.log(0.02)]
+            hi += [3.0, np.log(4.0)]
+        if "hysteresis" in self.causes:
+            lo += [0.0, np.log(0.05)]
+            hi += [0.95, np.log(1e3)]
+        if "sensor_lag" in self.causes:
+            lo += [np.log(1e-3)]
+            hi += [np.log(5.0)]
+        return np.asarray(lo), np.asarray(hi)
+
+
+@dataclass
+class Data:
+    """Working set of a record for fitting (arrays of shape (n,)); cycles renumbered 0..k-1."""
+
+    w: np.ndarray
+    a: np.ndarray
+    wob: np.ndarray
+    T: np.ndarray
+    t: np.ndarray
+    cycle: np.ndarray
+    slip: np.ndarray
+    fit: np.ndarray
+    half: np.ndarray
+    runs: tuple[np.ndarray, np.ndarray]
+    window: int
+    dt: float
+    n_cycles: int
+    wob_known: bool
+
+    def slip_idx(self) -> np.ndarray:
+        return np.nonzero(self.slip)[0]
+
+
+def prepare(rec: Record, seg: Segmentation, max_cycles: int | None = None,
+            wob_n: float | None = None) -> tuple[Data, np.ndarray]:
+    """Working set from the complete cycles (at most ``max_cycles``, evenly spread); returns (data, used cycle ids)."""
+    k = seg.n_cycles
+    used = np.arange(k)
+    if max_cycles is not None and k > max_cycles:
+        used = np.unique(np.round(np.linspace(0, k - 1, max_cycles)).astype(int))
+    idx = np.concatenate([np.arange(seg.onsets[c], seg.onsets[c + 1]) for c in used])
+    cyc = np.searchsorted(used, seg.cycle[idx])
+    if rec.wob_n is not None:
+        wob = rec.wob_n[idx]
+    else:
+        wob = np.full(idx.size, float(wob_n) if wob_n else WOB_REF_N)
+    slip = seg.slip[idx]
+    # interleaved blocks (2 W + 10 samples) for the per-cycle b0 estimate of held-out cycles
+    blk = 2 * seg.window + 10
+    half = ((np.arange(idx.size) // blk) % 2).astype(bool)
+    d = Data(rec.bit_speed_rad_s[idx], seg.accel_rad_s2[idx], wob, rec.bit_torque_nm[idx],
+             rec.time_s[idx], cyc, slip, seg.fit[idx], half, _runs(slip), seg.window, rec.dt_s,
+             int(used.size), rec.wob_n is not None or bool(wob_n))
+    return d, used
+
+
+def unpack(spec: ModelSpec, x: np.ndarray) -> dict[str, float]:
+    """Law parameters (paper units) from the nonlinear vector (b0 excluded)."""
+    p = {"b1": B1_FIXED, "b2": float(np.exp(x[0])), "b3": float(np.exp(x[1])), "b4": 1.0, "b5": 2.0}
+    i = 2
+    if "shape" in spec.causes:
+        p["b4"] = float(x[i])
+        p["b5"] = float(x[i] + np.exp(x[i + 1]))
+        i += 2
+    if "hysteresis" in spec.causes:
+        p["beta1"] = float(x[i])
+        p["beta2"] = float(np.exp(x[i + 1]))
+        i += 2
+    if "sensor_lag" in spec.causes:
+        p["tau_s"] = float(np.exp(x[i]))
+    return p
+
+
+def law_of(spec: ModelSpec, p: dict[str, float], b0: float = 1.0) -> BitRockLaw:
+    """Law object for the parameters (the physics; tau_s is measurement, b0_cv not in the law)."""
+    kw = {k: p[k] for k in ("b1", "b2", "b3")}
+    if "hysteresis" in spec.causes and p.get("beta1", 0.0) > 0.0:
+        return HystereticLaw(b0=b0, b4=p["b4"], b5=p["b5"], beta1=p["beta1"], beta2=p["beta2"], **kw)
+    if "shape" in spec.causes:
+        return FlexibleLaw(b0=b0, b4=p["b4"], b5=p["b5"], **kw)
+    return ReversibleLaw(b0=b0, **kw)
+
+
+def components(spec: ModelSpec, x: np.ndarray, d: Data) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) with predicted measured torque P = A + b0 B, arrays of shape (n,)."""
+    p = unpack(spec, x)
+    law = law_of(spec, p)
+    si = d.slip_idx()
+    u = np.zeros(d.w.size)
+    u[si] = law.torque(d.w[si], d.a[si], d.wob[si])
+    A = np.where(d.slip, 0.0, d.T)
+    if "sensor_lag" in spec.causes:
+        alpha = float(np.exp(-d.dt / p["tau_s"]))
+        B = np.zeros_like(u)
+        for s, e in zip(*d.runs):
+            B[s:e] = lfilter([1.0 - alpha], [1.0, -alpha], u[s:e])
+            A[s:e] = d.T[s] * alpha ** np.arange(1, e - s + 1)
+    else:
+        B = u
+    return centred_smooth(A, d.window), centred_smooth(B, d.window)
+
+
+def _b0_global(A: np.ndarray, B: np.ndarray, T: np.ndarray, m: np.ndarray) -> float:
+    bb = float(np.dot(B[m], B[m]))
+    return float(np.dot(B[m], T[m] - A[m]) / bb) if bb > 0 else 0.0
+
+
+def _b0_per_cycle(A: np.ndarray, B: np.ndarray, T: np.ndarray, m: np.ndarray, cyc: np.ndarray,
+                  k: int) -> np.ndarray:
+    c = cyc[m]
+    num = np.bincount(c, B[m] * (T[m] - A[m]), minlength=k)
+    den = np.bincount(c, B[m] * B[m], minlength=k)
+    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+
+def residuals(spec: ModelSpec, x: np.ndarray, d: Data, mask: np.ndarray) -> np.ndarray:
+    """Measured minus predicted torque [N m] on ``mask`` samples, b0 projected out."""
+    A, B = components(spec, x, d)
+    if "rock_variability" in spec.causes:
+        b0c = _b0_per_cycle(A, B, d.T, mask, d.cycle, d.n_cycles)
+        return (d.T - A - b0c[d.cycle] * B)[mask]
+    return (d.T - A - _b0_global(A, B, d.T, mask) * B)[mask]
+
+
+@dataclass
+class Fit:
+    """A fitted model: nonlinear vector x, law parameters, b0 (global or per cycle)."""
+
+    spec: ModelSpec
+    x: np.ndarray
+    params: dict[str, float]
+    b0: float
+    b0_cycles: np.ndarray | None
+    rmse_nm: float
+    n: int
+    success: bool
+
+
+def _basis_init(d: Data, mask: np.ndarray, exps: list[tuple[float, float]],
+                b3s: np.ndarray) -> tuple[float, float, float, float]:
+    """Grid over (b4, b5, b3) with T ~ b0 u0 + c u1 solved linearly; returns best (b2, b3, b4, b5)."""
+    w, a, f, T = d.w[mask], d.a[mask], d.wob[mask], d.T[mask]
+    u0 = ReversibleLaw(b0=1.0, b2=0.0).torque(w, a, f)
+    best = (np.inf, PAPER["b2"], PAPER["b3"], 1.0, 2.0)
+    for b4, b5 in exps:
+        for b3 in b3s:
+            lawc = (FlexibleLaw if (b4, b5) != (1.0, 2.0) else ReversibleLaw)
+            u1 = lawc(b0=1.0, b2=1.0, b3=b3, **({} if lawc is ReversibleLaw else {"b4": b4, "b5": b5})).torque(w, a, f) - u0
+            M = np.column_stack([u0, u1])
+            coef, *_ = np.linalg.lstsq(M, T, rcond=None)
+            if coef[0] <= 0 or coef[1] <= 0:
+                continue
+            r = float(np.sum((T - M @ coef) ** 2))
+            if r < best[0]:
+                best = (r, coef[1] / coef[0], b3, b4, b5)
+    return best[1], best[2], best[3], best[4]
+
+
+def initial_x(spec: ModelSpec, d: Data, mask: np.ndarray, parent: Fit | None = None) -> np.ndarray:
+    """Start vector: the parent fit's values plus a grid search for the added parameters."""
+    if parent is not None:
+        p = dict(parent.params)
+    else:
+        p = {}
+    if "b2" not in p or ("shape" in spec.causes and "shape" not in (parent.spec.causes if parent else ())):
+        if "shape" in spec.causes:
+            exps = [(b4, b4 + dd) for b4 in (0.4, 0.6, 0.8, 1.0, 1.2) for dd in (0.2, 0.4, 0.7, 1.0, 1.5)]
+        else:
+            exps = [(1.0, 2.0)]
+        b2, b3, b4, b5 = _basis_init(d, mask, exps, np.logspace(-5, 1, 13))
+        p.update(b2=b2, b3=b3, b4=b4, b5=b5)
+    x = [np.log(max(p["b2"], 1e-6)), np.log(max(p["b3"], 1e-7))]
+    if "shape" in spec.causes:
+        b4, b5 = p.get("b4", 1.0), p.get("b5", 2.0)
+        x += [b4, np.log(max(b5 - b4, 0.03))]
+    lo, hi = spec.bounds()
+    cand: list[list[float]] = [[]]
+    if "hysteresis" in spec.causes:
+        if "beta1" in p:
+            cand = [[p["beta1"], np.log(p["beta2"])]]
+        else:
+            cand = [[b1, np.log(b2)] for b1 in (0.1, 0.3) for b2 in (2.0, 10.0, 50.0)]
+    if "sensor_lag" in spec.causes:
+        taus = [p["tau_s"]] if "tau_s" in p else [0.02, 0.05, 0.1, 0.2, 0.4]
+        cand = [c + [np.log(t)] for c in cand for t in taus]
+    best, best_cost = None, np.inf
+    for c in cand:
+        xc = np.clip(np.asarray(x + c, float), lo + 1e-9, hi - 1e-9)
+        cost = float(np.sum(residuals(spec, xc, d, mask) ** 2))
+        if cost < best_cost:
+            best, best_cost = xc, cost
+    return best
+
+
+def fit_model(spec: ModelSpec, d: Data, mask: np.ndarray, x0: np.ndarray | None = None,
+              parent: Fit | None = None, max_nfev: int = 200) -> Fit:
+    """Least-squares fit of ``spec`` on the ``mask`` samples (Eq. 11/12/13 + measurement model)."""
+    if x0 is None:
+        x0 = initial_x(spec, d, mask, parent)
+    lo, hi = spec.bounds()
+    x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+    try:
+        res = least_squares(lambda x: residuals(spec, x, d, mask), x0, bounds=(lo, hi), method="trf",
+                            x_scale=1.0, max_nfev=max_nfev)
+        x, ok = res.x, bool(res.success)
+    except ValueError:  # a law constraint hit at a trial point (should not happen with bounds)
+        x, ok = x0, False
+    A, B = components(spec, x, d)
+    p = unpack(spec, x)
+    if "rock_variability" in spec.causes:
+        b0c = _b0_per_cycle(A, B, d.T, mask, d.cycle, d.n_cycles)
+        present = np.bincount(d.cycle[mask], minlength=d.n_cycles) > 0
+        b0 = float(np.mean(b0c[present]))
+        r = (d.T - A - b0c[d.cycle] * B)[mask]
+    else:
+        b0c = None
+        b0 = _b0_global(A, B, d.T, mask)
+        r = (d.T - A - b0 * B)[mask]
+    return Fit(spec, x, p, b0, b0c, float(np.sqrt(np.mean(r * r))), int(mask.sum()), ok)
+
+
+def heldout_errors(f: Fit, d: Data, test_cycles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per held-out cycle (sum of squared errors [N^2 m^2], sample count) with the training fit ``f``.
+
+    For ``rock_variability`` the held-out cycle's own b0 is estimated on interleaved blocks of that
+    cycle and scored on the other blocks (both ways), so no sample is scored by a b0 it informed.
+    """
+    A, B = components(f.spec, f.x, d)
+    k = d.n_cycles
+    sse = np.zeros(k)
+    cnt = np.zeros(k)
+    test = d.fit & np.isin(d.cycle, test_cycles)
+    if "rock_variability" in f.spec.causes:
+        for h in (False, True):
+            est = test & (d.half == h)
+            sc = test & (d.half != h)
+            b0c = _b0_per_cycle(A, B, d.T, est, d.cycle, k)
+            b0c = np.where(b0c > 0, b0c, f.b0)
+            r = (d.T - A - b0c[d.cycle] * B)[sc]
+            sse += np.bincount(d.cycle[sc], r * r, minlength=k)
+            cnt += np.bincount(d.cycle[sc], minlength=k)
+    else:
+        r = (d.T - A - f.b0 * B)[test]
+        sse += np.bincount(d.cycle[test], r * r, minlength=k)
+        cnt += np.bincount(d.cycle[test], minlength=k)
+    return sse, cnt
+
+
+def predict(f: Fit, d: Data) -> np.ndarray:
+    """Predicted measured torque [N m] on every sample of the working set (shape (n,))."""
+    A, B = components(f.spec, f.x, d)
+    if f.b0_cycles is not None:
+        return A + f.b0_cycles[d.cycle] * B
+    return A + f.b0 * B

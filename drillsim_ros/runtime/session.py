@@ -1,0 +1,374 @@
+"""A drilling-rig session: one operating point of the physics core with setpoint validation,
+rolling stick-slip severity, stick/slip state and numerical-health handling (no rclpy).
+
+Threading: :meth:`RigSession.submit_speed` / :meth:`RigSession.submit_wob` may be called from any
+thread (they validate at once and queue good values); :meth:`RigSession.advance` and everything
+else belong to the one stepping thread.
+
+Setpoints. A good setpoint is queued and applied before the next :meth:`advance`, i.e. it takes
+effect at the first step not yet computed; the top-drive speed setpoint goes through the core's
+top-drive model (``cfg.top_drive``: first-order loop + acceleration limit, its Omega-dot enters the
+ROM). Bad ones (NaN, inf, negative WOB, outside the limits) are rejected and counted; the last good
+value stays in force.
+
+Severity. SS = (w_max - w_min) / (2 |Omega_set|) (Sec. 4) over the last ``ss_window_s`` of sim
+time, from the kernel's per-call running min/max of the bit speed (``Simulator.stats``, reset after
+every chunk), kept in two monotonic deques (O(1) amortised per chunk).
+
+Numerical health. If the kernel reports status != OK after a chunk (non-finite state, runaway, no
+root; see ``Simulator.status``), or any output is non-finite, the chunk's outputs are discarded
+(nothing is published), the failure is counted and kept for diagnostics (level ERROR for
+``error_hold_s`` of sim time), and the state is reset to the paper's initial condition (Eq. 3, 6,
+10: string untwisted, every node turning with the top drive) at the *current* setpoints. Sim time
+keeps running (the step counter is not reset) and the top-drive angle continues from its last good
+value, so ``/clock`` stays monotonic; the severity window and stick/slip state restart.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from ..model import Simulator, build_rom, load_string_config, make_law
+from ..model.config import StringConfig
+from ..model.simulator import DT_PAPER_S, STATUS_TEXT
+from ..model.units import rpm_to_rad_s
+
+__all__ = ["RigSample", "RigSession", "SessionConfig", "SetpointResult", "SlidingExtrema"]
+
+DT_NS = 500_000  # 5e-4 s in ns: sim time = steps * DT_NS exactly
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Everything a session needs (SI units). Limits bound accepted setpoints (inclusive)."""
+
+    model: str = "hysteretic"
+    beta1: float = 0.14
+    beta2: float = 10.6
+    scheme: str = "implicit"
+    string_config: str = ""                  # YAML path; "" = the paper's string
+    initial_speed_rad_s: float = rpm_to_rad_s(120.0)
+    initial_wob_n: float = 245e3
+    ss_window_s: float = 30.0
+    min_speed_setpoint_rad_s: float = 0.0
+    max_speed_setpoint_rad_s: float = rpm_to_rad_s(300.0)
+    max_wob_n: float = 500e3
+    stick_fraction: float = 0.05             # bit "sticks" below this fraction of |Omega_set|
+    rearm_fraction: float = 0.5              # a new stick counts once the bit exceeded this fraction
+    error_hold_s: float = 5.0                # ERROR stays on diagnostics this long after a failure
+
+    def validate(self) -> None:
+        """Raise ValueError with a message naming the field if anything is inconsistent."""
+        if self.model not in ("reversible", "hysteretic"):
+            raise ValueError(f"model must be 'reversible' or 'hysteretic', got {self.model!r}")
+        make_law(self.model, beta1=self.beta1, beta2=self.beta2)  # raises on bad beta1/beta2
+        if self.scheme not in ("implicit", "paper"):
+            raise ValueError(f"scheme must be 'implicit' or 'paper', got {self.scheme!r}")
+        for name in ("ss_window_s", "max_speed_setpoint_rad_s", "max_wob_n", "error_hold_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.min_speed_setpoint_rad_s)
+                and self.min_speed_setpoint_rad_s <= self.max_speed_setpoint_rad_s):
+            raise ValueError("need min_speed_setpoint_rad_s <= max_speed_setpoint_rad_s")
+        if not 0.0 < self.stick_fraction < self.rearm_fraction:
+            raise ValueError("need 0 < stick_fraction < rearm_fraction")
+        if (r := _speed_problem(self.initial_speed_rad_s, self)) is not None:
+            raise ValueError(f"initial_speed_rad_s: {r}")
+        if (r := _wob_problem(self.initial_wob_n, self)) is not None:
+            raise ValueError(f"initial_wob_n: {r}")
+
+
+def _finite_problem(x: float) -> str | None:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return f"not a number ({x!r})"
+    if math.isnan(x):
+        return "NaN"
+    if math.isinf(x):
+        return "infinite"
+    return None
+
+
+def _speed_problem(x: float, cfg: SessionConfig) -> str | None:
+    if (p := _finite_problem(x)) is not None:
+        return p
+    if not cfg.min_speed_setpoint_rad_s <= x <= cfg.max_speed_setpoint_rad_s:
+        return (f"{x:g} rad/s outside [{cfg.min_speed_setpoint_rad_s:g}, "
+                f"{cfg.max_speed_setpoint_rad_s:g}] rad/s")
+    return None
+
+
+def _wob_problem(x: float, cfg: SessionConfig) -> str | None:
+    if (p := _finite_problem(x)) is not None:
+        return p
+    if x < 0.0:
+        return f"negative WOB {x:g} N"
+    if x > cfg.max_wob_n:
+        return f"{x:g} N above max_wob_n = {cfg.max_wob_n:g} N"
+    return None
+
+
+@dataclass(frozen=True)
+class SetpointResult:
+    """Outcome of a submitted setpoint: accepted, or rejected with a human-readable reason."""
+
+    accepted: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class RigSample:
+    """Rig state at the end of a chunk (SI). ``severity`` is None while |Omega_set| ~ 0."""
+
+    steps: int
+    time_ns: int
+    top_angle_rad: float
+    top_speed_rad_s: float
+    bit_angle_rad: float
+    bit_speed_rad_s: float
+    bit_torque_nm: float
+    surface_torque_nm: float
+    severity: float | None
+
+    @property
+    def time_s(self) -> float:
+        return self.time_ns * 1e-9
+
+
+class SlidingExtrema:
+    """Running max and min over a sliding window of (time, min, max) chunk summaries."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = float(window_s)
+        self._max: deque[tuple[float, float]] = deque()
+        self._min: deque[tuple[float, float]] = deque()
+
+    def clear(self) -> None:
+        self._max.clear()
+        self._min.clear()
+
+    def push(self, t_s: float, lo: float, hi: float) -> None:
+        """Add the extrema of the chunk ending at ``t_s`` and drop chunks older than the window."""
+        while self._max and self._max[-1][1] <= hi:
+            self._max.pop()
+        self._max.append((t_s, hi))
+        while self._min and self._min[-1][1] >= lo:
+            self._min.pop()
+        self._min.append((t_s, lo))
+        cut = t_s - self.window_s
+        while self._max and self._max[0][0] <= cut:
+            self._max.popleft()
+        while self._min and self._min[0][0] <= cut:
+            self._min.popleft()
+
+    def extrema(self) -> tuple[float, float]:
+        """(min, max) over the window; (nan, nan) if empty."""
+        if not self._max:
+            return math.nan, math.nan
+        return self._min[0][1], self._max[0][1]
+
+
+@dataclass
+class HealthState:
+    """Numerical health as shown on diagnostics."""
+
+    failures: int = 0
+    last_error: str = ""
+    last_error_time_ns: int = -1
+
+
+@dataclass
+class _Pending:
+    speed: float | None = None
+    wob: float | None = None
+    tags: list = field(default_factory=list)
+
+
+class RigSession:
+    """One rig: a ``Simulator(n_points=1)`` plus setpoints, severity window, state and health.
+
+    ``cfg`` is validated at construction (ValueError on problems, ConfigError for a bad string
+    file). ``string`` overrides ``cfg.string_config`` with an already loaded StringConfig.
+    """
+
+    def __init__(self, cfg: SessionConfig, string: StringConfig | None = None) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.string = string or load_string_config(Path(cfg.string_config) if cfg.string_config else None)
+        self.rom = build_rom(self.string)
+        self.sim = Simulator(self.rom, make_law(cfg.model, cfg.beta1, cfg.beta2), dt=DT_PAPER_S,
+                             scheme=cfg.scheme, top_drive=self.string.top_drive, n_points=1)
+        self.dt_s = DT_PAPER_S
+        self.speed_setpoint_rad_s = float(cfg.initial_speed_rad_s)
+        self.wob_setpoint_n = float(cfg.initial_wob_n)
+        self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 3, 6, 10
+        self.sim.advance(0, record_every=1)  # load/compile the kernel now, not in the paced loop
+        self.steps = 0                 # total steps since start (never reset)
+        self._angle_offset = 0.0       # top-drive angle carried over numerical resets
+        self.window = SlidingExtrema(cfg.ss_window_s)
+        self.health = HealthState()
+        self.rejected = {"speed": 0, "wob": 0}
+        self.last_rejection = ""
+        self.accepted = {"speed": 0, "wob": 0}
+        self._lock = threading.Lock()
+        self._pending = _Pending()
+        self.stick_count = 0           # stick onsets (Schmitt trigger on chunk min / max)
+        self._armed = False
+        self._stick_onsets_ns: deque[int] = deque(maxlen=16)
+        self._last_stick_ns = -1
+        self.sticking = False
+        self.last_sample: RigSample | None = None
+
+    # -- configuration (stepping thread) -----------------------------------------------------
+    def reconfigure(self, **changes: object) -> None:
+        """Apply new limits / window / law parameters (validated; the state is kept)."""
+        new = replace(self.cfg, **changes)
+        new.validate()
+        if (new.model, new.beta1, new.beta2) != (self.cfg.model, self.cfg.beta1, self.cfg.beta2):
+            self.sim.set_law(make_law(new.model, new.beta1, new.beta2))
+        if new.ss_window_s != self.cfg.ss_window_s:
+            self.window.window_s = new.ss_window_s
+        self.cfg = new
+
+    # -- setpoints (any thread) --------------------------------------------------------------
+    def submit_speed(self, value: float, tag: object = None) -> SetpointResult:
+        """Top-drive speed setpoint [rad/s]; queued for the next step if valid."""
+        return self._submit("speed", value, _speed_problem(value, self.cfg), tag)
+
+    def submit_wob(self, value: float, tag: object = None) -> SetpointResult:
+        """Weight on bit [N]; queued for the next step if valid."""
+        return self._submit("wob", value, _wob_problem(value, self.cfg), tag)
+
+    def _submit(self, kind: str, value: float, problem: str | None, tag: object) -> SetpointResult:
+        with self._lock:
+            if tag is not None:
+                self._pending.tags.append(tag)
+            if problem is not None:
+                self.rejected[kind] += 1
+                self.last_rejection = f"{kind} setpoint rejected: {problem}"
+                return SetpointResult(False, self.last_rejection)
+            self.accepted[kind] += 1
+            if kind == "speed":
+                self._pending.speed = float(value)
+            else:
+                self._pending.wob = float(value)
+        return SetpointResult(True)
+
+    @property
+    def rejected_total(self) -> int:
+        return self.rejected["speed"] + self.rejected["wob"]
+
+    def take_pending(self) -> list:
+        """Apply queued setpoints to the simulator; returns the tags submitted since last call."""
+        with self._lock:
+            p, self._pending = self._pending, _Pending()
+        if p.speed is not None:
+            self.speed_setpoint_rad_s = p.speed
+        if p.wob is not None:
+            self.wob_setpoint_n = p.wob
+        if p.speed is not None or p.wob is not None:
+            self.sim.set_setpoints(omega_set_rad_s=self.speed_setpoint_rad_s, wob_n=self.wob_setpoint_n)
+        return p.tags
+
+    # -- stepping (stepping thread) ------------------------------------------------------------
+    @property
+    def time_ns(self) -> int:
+        return self.steps * DT_NS
+
+    def advance(self, steps: int) -> RigSample | None:
+        """Advance ``steps`` (> 0) steps; the sample at the end, or None after a numerical failure."""
+        sim = self.sim
+        sim.reset_stats()
+        trace = sim.advance(steps, record_every=steps)
+        self.steps += steps
+        st = sim.stats[0]
+        lo, hi = float(st[0]), float(st[1])  # kernel.ST_MIN_BIT_SPEED, ST_MAX_BIT_SPEED
+        vals = (float(sim.top_angle_rad[0]), float(trace.top_speed_rad_s[-1, 0]),
+                float(trace.bit_angle_rad[-1, 0]), float(trace.bit_speed_rad_s[-1, 0]),
+                float(trace.bit_torque_nm[-1, 0]), float(trace.surface_torque_nm[-1, 0]))
+        if not (sim.ok[0] and all(math.isfinite(v) for v in (*vals, lo, hi))):
+            self._numerical_failure()
+            return None
+        t_ns = self.time_ns
+        t_s = t_ns * 1e-9
+        self.window.push(t_s, lo, hi)
+        self._update_stick(lo, hi, t_ns)
+        self.sticking = vals[3] < self.cfg.stick_fraction * abs(self.speed_setpoint_rad_s)
+        sample = RigSample(self.steps, t_ns, vals[0] + self._angle_offset, vals[1],
+                           vals[2] + self._angle_offset, vals[3], vals[4], vals[5], self.severity())
+        self.last_sample = sample
+        return sample
+
+    def severity(self) -> float | None:
+        """Rolling SS over the last ``ss_window_s`` (Sec. 4); None if |Omega_set| < 1e-6 rad/s."""
+        om = abs(self.speed_setpoint_rad_s)
+        lo, hi = self.window.extrema()
+        if om < 1e-6 or not math.isfinite(lo):
+            return None
+        return (hi - lo) / (2.0 * om)
+
+    def _update_stick(self, lo: float, hi: float, t_ns: int) -> None:
+        om = abs(self.speed_setpoint_rad_s)
+        low, high = self.cfg.stick_fraction * om, self.cfg.rearm_fraction * om
+        if hi > high:
+            self._armed = True
+        if lo < low:
+            self._last_stick_ns = t_ns
+            if self._armed:
+                self.stick_count += 1
+                self._stick_onsets_ns.append(t_ns)
+                self._armed = False
+
+    def stick_slip_state(self) -> str:
+        """'stick_slip' (a stick phase within the SS window), 'torsional_oscillation' (SS >= 0.5,
+        no stick), 'stable' (SS < 0.5) or 'stopped' (|Omega_set| ~ 0)."""
+        ss = self.severity()
+        if ss is None:
+            return "stopped"
+        window_ns = int(self.cfg.ss_window_s * 1e9)
+        if self._last_stick_ns >= 0 and self.time_ns - self._last_stick_ns <= window_ns:
+            return "stick_slip"
+        return "torsional_oscillation" if ss >= 0.5 else "stable"
+
+    def stick_slip_frequency_hz(self) -> float:
+        """From the stick onsets of the last max(ss_window_s, 60 s) of sim time (needs 3, at most 16
+        are kept); NaN otherwise."""
+        cut = self.time_ns - int(max(self.cfg.ss_window_s, 60.0) * 1e9)
+        on = [t for t in self._stick_onsets_ns if t >= cut]
+        if len(on) < 3:
+            return math.nan
+        return (len(on) - 1) / ((on[-1] - on[0]) * 1e-9)
+
+    def _numerical_failure(self) -> None:
+        code = int(self.sim.status[0])
+        text = STATUS_TEXT.get(code, f"status {code}") if code != 0 else "non-finite output"
+        self.health.failures += 1
+        self.health.last_error = text
+        self.health.last_error_time_ns = self.time_ns
+        last = self.last_sample
+        self._angle_offset = last.top_angle_rad if last is not None else self._angle_offset
+        self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 3, 6, 10
+        self.window.clear()
+        self._armed = False
+        self._last_stick_ns = -1
+        self._stick_onsets_ns.clear()
+        self.sticking = False
+        self.last_sample = None
+
+    def health_error(self) -> bool:
+        """True while a numerical failure happened within the last ``error_hold_s`` of sim time."""
+        h = self.health
+        return h.last_error_time_ns >= 0 and \
+            self.time_ns - h.last_error_time_ns <= int(self.cfg.error_hold_s * 1e9)
+
+
+def law_label(cfg: SessionConfig) -> str:
+    """Human-readable law description for diagnostics."""
+    if cfg.model == "reversible":
+        return "reversible (Eq. 12, H = 0)"
+    return f"hysteretic (Eq. 12 + 13, beta1 = {cfg.beta1:g}, beta2 = {cfg.beta2:g})"
+
