@@ -31,6 +31,6 @@ def test_no_stick_slip_gives_nan():
 
 
 def test_severity_definition():
-    t, w = stick_slip_signal()
+    _, w = stick_slip_signal()
     assert severity(w, 12.0) == pytest.approx(1.2, rel=1e-3)  # (2.4 Omega - 0) / (2 Omega)
     assert severity(12 + 0.5 * np.sin(np.linspace(0, 20, 999)), 12.0) == pytest.approx(0.5 / 12, rel=1e-3)

@@ -87,5 +87,5 @@ def test_bad_config_is_rejected_with_a_message(bad):
 
 
 def test_missing_config_file_names_it(tmp_path):
-    with pytest.raises(ConfigError, match="nope.yaml"):
+    with pytest.raises(ConfigError, match=r"nope\.yaml"):
         load_string_config(tmp_path / "nope.yaml")

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from drillsim_ros.model import Simulator, build_rom, paper_string, rpm_to_rad_s
-from drillsim_ros.model import kernel
+from drillsim_ros.model import Simulator, build_rom, kernel, paper_string, rpm_to_rad_s
 from drillsim_ros.model.analysis import severity, stick_slip_frequency
 from drillsim_ros.model.config import TopDriveConfig
 from drillsim_ros.model.laws import BitRockLaw, FlexibleLaw, HystereticLaw

@@ -113,7 +113,7 @@ def _dask_run(spec: SweepSpec, rpm: np.ndarray, wob: np.ndarray) -> ChunkResult:
 def run_map(spec: SweepSpec, rpm: np.ndarray, wob_kn: np.ndarray, *, executor: str = "process",
             workers: int | None = None, scheduler: str | None = None, chunk_size: int | None = None,
             progress: ProgressFn | None = None, cancel: threading.Event | None = None,
-            nice: int = WORKER_NICE) -> StabilityMap:
+            nice: int = WORKER_NICE, connect_timeout_s: float = 10.0) -> StabilityMap:
     """Run the (rpm x wob_kn) grid (axes of shape (n_rpm,), (n_wob,)) and return the map.
 
     Raises SweepCancelled if ``cancel`` is set before the end.
@@ -148,7 +148,7 @@ def run_map(spec: SweepSpec, rpm: np.ndarray, wob_kn: np.ndarray, *, executor: s
     if progress is not None:
         progress(0, n)
     if scheduler is not None:
-        used = _run_dask(scheduler, spec, rf, wf, chunks, collect, cancel)
+        used = _run_dask(scheduler, spec, rf, wf, chunks, collect, cancel, connect_timeout_s)
         executor, workers = "dask", used
     elif executor == "serial" or (executor != "threads" and workers == 1 and len(chunks) == 1):
         executor, workers = "serial", 1
@@ -194,21 +194,23 @@ def _drain(futs: dict, collect, cancel: threading.Event, on_cancel: Callable[[],
 
 
 def _run_dask(address: str, spec: SweepSpec, rf: np.ndarray, wf: np.ndarray, chunks: list[slice],
-              collect, cancel: threading.Event) -> int:
+              collect, cancel: threading.Event, timeout_s: float) -> int:
     """Submit the chunks to the Dask scheduler at ``address``; returns the number of workers."""
-    from distributed import Client, as_completed
+    from distributed import Client
 
-    with Client(address, timeout=10, set_as_default=False) as client:
+    with Client(address, timeout=timeout_s, set_as_default=False) as client:
         n_workers = len(client.scheduler_info().get("workers", {})) or 1
         futs = {client.submit(_dask_run, spec, rf[sl], wf[sl], pure=False): sl for sl in chunks}
-        ac = as_completed(list(futs))
+        pending = set(futs)
         try:
-            while not ac.is_empty():
+            while pending:
                 if cancel.is_set():
                     raise SweepCancelled("sweep cancelled")
-                for f in ac.next_batch(block=False) or ():
+                finished = [f for f in pending if f.done()]
+                for f in finished:
                     collect(futs[f], f.result())
-                if not ac.is_empty():
+                    pending.discard(f)
+                if not finished:
                     time.sleep(0.05)
         except BaseException:
             client.cancel(list(futs))

@@ -1,0 +1,247 @@
+"""``replay`` executable: republish a recorded MCAP on its original topics with its timing.
+
+    python -m drillsim_ros replay FILE [--rate R] [--topics T ...] [--loop] [--clock-hz HZ]
+                                       [--wait-for-subscribers] [--delay S]
+    python -m drillsim_ros replay --recover IN.mcap.part OUT.mcap
+
+Node ``replay``. Messages are republished as their recorded CDR bytes, each on its topic with its
+recorded type and the first recorded ``offered_qos_profiles`` entry (depth/history as recorded;
+unknown -> keep_last 10), at wall time ``t0 + (log_time - log_time_0) / rate``. ``/clock``
+(rosgraph_msgs/Clock) is published from the log times — before the first message of each new log
+time, at most ``--clock-hz`` per second of recorded time (0 = every distinct log time); a recorded
+``/clock`` topic is therefore not republished (for drillsim recordings both are the same sim time).
+With ``--loop`` playback restarts at the end; the clock keeps increasing (offset by the recording
+span plus one sample period) so ``use_sim_time`` nodes never see time jump back.
+
+``--recover`` rewrites the intact part of a truncated recording (after SIGKILL/power loss) as a
+valid MCAP and exits (no ROS needed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+CLOCK_TOPIC = "/clock"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m drillsim_ros replay",
+        description="Republish a recorded MCAP (ros2 bag layout) on its topics with its original "
+                    "timing, publishing /clock from the recorded log times.",
+        epilog="After a crash: python -m drillsim_ros replay --recover IN.mcap.part OUT.mcap")
+    p.add_argument("file", nargs="?", help="MCAP file to play (or, with --recover, the input)")
+    p.add_argument("--recover", nargs=2, metavar=("IN", "OUT"),
+                   help="rewrite the intact part of a truncated recording IN as a valid MCAP OUT, then exit")
+    p.add_argument("--rate", type=float, default=1.0, help="playback rate factor (> 0, default 1.0)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these recorded topics")
+    p.add_argument("--loop", action="store_true", help="restart at the end until interrupted")
+    p.add_argument("--clock-hz", type=float, default=0.0,
+                   help="max /clock rate per second of recorded time (0 = every distinct log time)")
+    p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
+    p.add_argument("--delay", type=float, default=0.0, help="seconds to wait before playing (>= 0)")
+    p.add_argument("--wait-for-subscribers", action="store_true",
+                   help="before playing, wait (up to --wait-timeout s) until every replayed topic "
+                        "has a matched subscription")
+    p.add_argument("--wait-timeout", type=float, default=10.0, help="seconds, for --wait-for-subscribers")
+    return p
+
+
+def _validate(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    if a.recover:
+        if a.file:
+            p.error("--recover takes IN and OUT; no FILE")
+        return
+    if not a.file:
+        p.error("FILE is required (or --recover IN OUT)")
+    if not (a.rate > 0 and a.rate < float("inf")):
+        p.error(f"--rate must be a finite number > 0, got {a.rate}")
+    if not (a.clock_hz >= 0 and a.clock_hz < float("inf")):
+        p.error(f"--clock-hz must be >= 0, got {a.clock_hz}")
+    if not a.delay >= 0 or not a.wait_timeout >= 0:
+        p.error("--delay and --wait-timeout must be >= 0")
+    if not Path(a.file).is_file():
+        p.error(f"no such file: {a.file}")
+
+
+def _recover(src: str, dst: str) -> int:
+    from ..recording import RecordingError, recover
+
+    try:
+        rep = recover(src, dst)
+    except (RecordingError, ValueError, OSError) as exc:
+        print(f"recover failed: {exc}", file=sys.stderr)
+        return 1
+    span = (rep.end_ns - rep.start_ns) / 1e9 if rep.messages else 0.0
+    cut = "complete input" if rep.input_complete else f"input cut at byte {rep.truncated_at}"
+    print(f"recovered {rep.messages} messages in {rep.chunks} chunks ({span:.3f} s, {cut}"
+          + (f", {rep.bad_chunks} corrupt chunks skipped" if rep.bad_chunks else "") + f") -> {dst}")
+    for topic, n in rep.topics.items():
+        print(f"  {topic}: {n}")
+    return 0
+
+
+class Player:
+    """Publishers for the recorded topics plus the pacing loop (rclpy node passed in)."""
+
+    def __init__(self, node, path: str, topics: list[str] | None, clock: bool) -> None:
+        from ..recording import channels
+        from ..recording.qos import qos_from_yaml
+        from ..recording.schemas import message_class
+
+        self.node = node
+        self.path = path
+        infos = channels(path)
+        if topics is not None:
+            missing = [t for t in topics if t not in infos]
+            if missing:
+                raise ValueError(f"topics not in {path}: {', '.join(missing)} "
+                                 f"(recorded: {', '.join(sorted(infos))})")
+        self.clock = clock
+        selected = [t for t in infos if (topics is None or t in topics)]
+        if clock:
+            selected = [t for t in selected if t != CLOCK_TOPIC]
+        self.topics = selected
+        self.publishers = {}
+        self.skipped: dict[str, str] = {}
+        for t in selected:
+            info = infos[t]
+            if info.message_encoding != "cdr":
+                self.skipped[t] = f"encoding {info.message_encoding!r}"
+                continue
+            try:
+                cls = message_class(info.msg_type)
+            except (ImportError, ValueError) as exc:
+                self.skipped[t] = str(exc)
+                continue
+            profiles = qos_from_yaml(info.offered_qos_profiles)
+            qos = profiles[0] if profiles else 10
+            self.publishers[t] = node.create_publisher(cls, t, qos)
+        for t, why in self.skipped.items():
+            node.get_logger().warning(f"not replaying {t}: {why}")
+        self.clock_pub = None
+        if clock:
+            from rclpy.qos import QoSProfile
+            from rosgraph_msgs.msg import Clock
+            self._clock_cls = Clock
+            self.clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(depth=10))
+        self.counts = dict.fromkeys(self.publishers, 0)
+        self.stop = False
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while not self.stop:
+            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+                return True
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.02)
+        return False
+
+    def _messages(self) -> Iterator:
+        from ..recording import read_raw
+        return read_raw(self.path, list(self.publishers))
+
+    def play(self, rate: float, loop: bool, clock_hz: float) -> int:
+        """Play once (or until stopped with ``loop``); returns messages published."""
+        clock_period = int(1e9 / clock_hz) if clock_hz > 0 else 0
+        offset = 0
+        total = 0
+        last_clock: int | None = None
+        while not self.stop:
+            first_t: int | None = None
+            last_t = 0
+            min_dt = 0
+            wall0 = 0.0
+            for m in self._messages():
+                if self.stop:
+                    break
+                t = m.log_time_ns
+                if first_t is None:
+                    first_t = t
+                    wall0 = time.monotonic()
+                elif t > last_t and (min_dt == 0 or t - last_t < min_dt):
+                    min_dt = t - last_t
+                due = wall0 + (t - first_t) / 1e9 / rate
+                delay = due - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                if self.clock_pub is not None:
+                    ct = t + offset
+                    if last_clock is None or (ct > last_clock and ct - last_clock >= clock_period):
+                        c = self._clock_cls()
+                        c.clock.sec, c.clock.nanosec = divmod(ct, 1_000_000_000)
+                        self.clock_pub.publish(c)
+                        last_clock = ct
+                pub = self.publishers.get(m.channel.topic)
+                if pub is not None:
+                    pub.publish(m.data)
+                    self.counts[m.channel.topic] += 1
+                    total += 1
+                last_t = max(last_t, t)
+            if not loop or first_t is None:
+                break
+            offset += (last_t - first_t) + (min_dt or 1_000_000)
+        return total
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    from rclpy.utilities import remove_ros_args
+
+    parser = build_parser()
+    args = parser.parse_args(remove_ros_args(["replay", *argv])[1:])
+    _validate(parser, args)
+    if args.recover:
+        return _recover(*args.recover)
+
+    import rclpy
+    from rclpy.node import Node
+
+    from ..recording import RecordingError
+
+    rclpy.init(args=["replay", *argv])
+    node = Node("replay")
+    player: Player | None = None
+    try:
+        try:
+            player = Player(node, args.file, args.topics, clock=not args.no_clock)
+        except (ValueError, RecordingError) as exc:
+            print(f"replay: {exc}", file=sys.stderr)
+            return 2 if isinstance(exc, ValueError) else 1
+
+        def _stop(*_: object) -> None:
+            player.stop = True
+
+        signal.signal(signal.SIGINT, _stop)
+        signal.signal(signal.SIGTERM, _stop)
+        log = node.get_logger()
+        if args.wait_for_subscribers and not player.wait_for_subscribers(args.wait_timeout):
+            log.warning("not every topic has a subscriber; playing anyway")
+        if args.delay:
+            time.sleep(args.delay)
+        log.info(f"playing {args.file}: {len(player.publishers)} topics at rate {args.rate}"
+                 + (" (loop)" if args.loop else ""))
+        t0 = time.monotonic()
+        try:
+            n = player.play(args.rate, args.loop, args.clock_hz)
+        except RecordingError as exc:
+            log.error(str(exc))
+            return 1
+        time.sleep(0.3)  # let reliable transports deliver the tail before the node goes away
+        log.info(f"published {n} messages in {time.monotonic() - t0:.3f} s: "
+                 + ", ".join(f"{t}={c}" for t, c in player.counts.items()))
+        return 0
+    finally:
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""Fast unit tests of the rig runtime (pacer, session, stepping loop) without ROS."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from drillsim_ros.model import Simulator, build_rom, load_string_config, make_law, rpm_to_rad_s
+from drillsim_ros.model.analysis import severity
+from drillsim_ros.runtime import (
+    Pacer,
+    RigRunner,
+    RigSession,
+    SessionConfig,
+    SlidingExtrema,
+    steps_per_period,
+)
+
+DT = 5e-4
+
+
+class FakeClock:
+    def __init__(self, t: float = 100.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+# -- pacer ------------------------------------------------------------------------------------
+def test_pacer_due_steps_follow_wall_clock():
+    clk = FakeClock()
+    p = Pacer(DT, 1.0, max_catchup_s=0.1, clock=clk)
+    p.start()
+    assert p.due_steps() == 0
+    clk.t += 0.00049
+    assert p.due_steps() == 0                 # step 0 not yet due (covers [0, dt])
+    clk.t += 0.00002
+    assert p.due_steps() == 1
+    clk.t += 0.0100
+    assert p.due_steps() == 21
+    assert p.due_steps(limit=5) == 5
+    p.mark_done(21)
+    assert p.due_steps() == 0
+    assert p.deadline(22) == pytest.approx(100.0 + 22 * DT)
+
+
+def test_pacer_real_time_factor_scales_schedule_and_zero_is_flat_out():
+    clk = FakeClock()
+    p = Pacer(DT, 2.0, clock=clk)
+    p.start()
+    clk.t += 0.01
+    assert p.due_steps() == 40                 # 2x real time
+    p.mark_done(40)
+    p.set_real_time_factor(0.5)                # re-anchored at step 40: no jump
+    assert p.due_steps() == 0
+    clk.t += 0.01
+    assert p.due_steps() == 10
+    p.set_real_time_factor(0.0)
+    assert p.as_fast_as_possible and p.due_steps(limit=7) == 7 and p.lag_s(clk.t) == 0.0
+
+
+def test_pacer_caps_catch_up_and_counts_overruns():
+    clk = FakeClock()
+    p = Pacer(DT, 1.0, max_catchup_s=0.1, clock=clk)
+    p.start()
+    clk.t += 1.0                               # a 1 s stall
+    n = p.due_steps()
+    assert n == pytest.approx(0.1 / DT, abs=1)  # only the capped backlog is replayed
+    assert p.catchup_drops == 1 and p.dropped_wall_s == pytest.approx(0.9)
+    p.mark_done(20)
+    assert p.period_done(20) is True and p.overruns == 1   # far behind: an overrun
+    p.mark_done(n - 20)
+    assert p.period_done(20) is False          # caught up
+    st = p.stats()
+    assert st.sim_time_s == pytest.approx(n * DT)
+    assert st.rtf_total == pytest.approx(n * DT / 1.0)    # sim fell behind by the dropped 0.9 s
+
+
+def test_pacer_rejects_bad_arguments():
+    for bad in (math.nan, -1.0, math.inf):
+        with pytest.raises(ValueError):
+            Pacer(DT, bad)
+    with pytest.raises(ValueError):
+        Pacer(0.0, 1.0)
+
+
+def test_steps_per_period():
+    assert steps_per_period(2000.0, DT) == 1
+    assert steps_per_period(100.0, DT) == 20
+    assert steps_per_period(3000.0, DT) == 1
+    with pytest.raises(ValueError):
+        steps_per_period(0.0, DT)
+
+
+# -- sliding extrema --------------------------------------------------------------------------
+def test_sliding_extrema_matches_brute_force():
+    rng = np.random.default_rng(1)
+    w = SlidingExtrema(0.05)
+    hist = []
+    for i in range(400):
+        t = (i + 1) * 0.01
+        lo, hi = sorted(rng.normal(size=2))
+        w.push(t, lo, hi)
+        hist.append((t, lo, hi))
+        inwin = [h for h in hist if h[0] > t - 0.05]
+        assert w.extrema() == (min(h[1] for h in inwin), max(h[2] for h in inwin))
+
+
+# -- session ----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def string_cfg():
+    return load_string_config(None)
+
+
+def make_session(string_cfg, **kw) -> RigSession:
+    return RigSession(SessionConfig(**kw), string=string_cfg)
+
+
+def test_session_rejects_bad_setpoints_and_keeps_last_good(string_cfg):
+    s = make_session(string_cfg, max_wob_n=400e3, max_speed_setpoint_rad_s=20.0)
+    assert s.submit_speed(15.0).accepted and s.submit_wob(100e3).accepted
+    bad = [("speed", math.nan), ("speed", math.inf), ("speed", -1.0), ("speed", 25.0),
+           ("wob", math.nan), ("wob", -math.inf), ("wob", -5.0), ("wob", 401e3)]
+    for kind, v in bad:
+        r = (s.submit_speed if kind == "speed" else s.submit_wob)(v)
+        assert not r.accepted and r.reason
+    assert s.rejected == {"speed": 4, "wob": 4} and s.rejected_total == 8
+    s.take_pending()
+    assert s.speed_setpoint_rad_s == 15.0 and s.wob_setpoint_n == 100e3
+    sample = s.advance(20)
+    assert sample is not None and all(math.isfinite(v) for v in (
+        sample.bit_speed_rad_s, sample.bit_torque_nm, sample.surface_torque_nm))
+
+
+def test_session_config_validation():
+    for kw in ({"model": "nope"}, {"beta1": 1.5}, {"initial_wob_n": -1.0}, {"ss_window_s": 0.0},
+               {"initial_speed_rad_s": 99.0}, {"min_speed_setpoint_rad_s": 5.0,
+                                               "max_speed_setpoint_rad_s": 4.0}):
+        with pytest.raises(ValueError):
+            SessionConfig(**kw).validate()
+
+
+def test_setpoint_acts_at_next_step_through_top_drive_model(string_cfg):
+    s = make_session(string_cfg)
+    s.advance(10)
+    om0 = s.sim.top_speed_rad_s[0]
+    s.submit_speed(om0 + 2.0)
+    s.take_pending()
+    s.advance(1)
+    td = string_cfg.top_drive
+    expected = om0 + DT * min(2.0 / td.time_constant_s, td.max_acceleration_rad_s2)
+    assert s.sim.top_speed_rad_s[0] == pytest.approx(expected, rel=1e-12)
+
+
+def test_session_severity_equals_offline_severity(string_cfg):
+    """Rolling SS from per-chunk kernel min/max == SS of the full trace over the same window."""
+    s = make_session(string_cfg, ss_window_s=10.0)
+    for _ in range(40 * 100):                 # 40 s in 100 Hz chunks
+        sample = s.advance(20)
+    sim = Simulator(build_rom(string_cfg), make_law("hysteretic"), top_drive=string_cfg.top_drive)
+    sim.reset(rpm_to_rad_s(120), 245e3)
+    tr = sim.advance(40 * 2000, record_every=1)
+    ref = severity(tr.bit_speed_rad_s[-10 * 2000:, 0], rpm_to_rad_s(120))
+    assert sample.severity == pytest.approx(float(ref), rel=1e-12)
+    assert sample.severity > 1.0 and s.stick_slip_state() == "stick_slip"
+    assert s.stick_count >= 3
+
+
+def test_stable_operating_point_reports_stable(string_cfg):
+    s = make_session(string_cfg, initial_speed_rad_s=rpm_to_rad_s(160), initial_wob_n=30e3,
+                     ss_window_s=5.0)
+    for _ in range(100):
+        sample = s.advance(2000)
+    assert sample.severity < 0.05 and s.stick_slip_state() == "stable"
+    assert sample.bit_speed_rad_s == pytest.approx(rpm_to_rad_s(160), rel=0.01)
+
+
+def test_numerical_failure_resets_and_never_returns_nonfinite(string_cfg):
+    s = make_session(string_cfg)
+    good = s.advance(200)
+    s.sim.v[:] = np.nan                          # inject a blow-up
+    assert s.advance(20) is None
+    assert s.health.failures == 1 and s.health_error() and s.health.last_error
+    assert s.steps == 220                        # sim time keeps running
+    nxt = s.advance(20)
+    assert nxt is not None and nxt.time_ns == 240 * 500_000
+    vals = [nxt.top_angle_rad, nxt.top_speed_rad_s, nxt.bit_angle_rad, nxt.bit_speed_rad_s,
+            nxt.bit_torque_nm, nxt.surface_torque_nm]
+    assert all(math.isfinite(v) for v in vals)
+    assert nxt.top_speed_rad_s == pytest.approx(s.speed_setpoint_rad_s, rel=1e-9)  # Eq. 3 restart
+    assert nxt.top_angle_rad > good.top_angle_rad  # angle continues from the last good value
+
+
+# -- runner -----------------------------------------------------------------------------------
+def test_runner_flat_out_publishes_every_period_and_reports_inputs(string_cfg):
+    s = make_session(string_cfg)
+    samples, inputs, diags = [], [], []
+    r = RigRunner(s, Pacer(DT, 0.0), 20, samples.append, on_inputs=lambda t, ns: inputs.append((t, ns)),
+                  on_diagnostics=diags.append, diagnostics_period_s=0.1)
+    r.start()
+    time.sleep(0.3)
+    s.submit_wob(100e3, tag="w1")
+    s.submit_wob(math.nan, tag="bad")
+    r.notify()
+    time.sleep(0.3)
+    r.stop()
+    assert not r.running
+    steps = np.array([x.steps for x in samples])
+    assert np.all(np.diff(steps) == 20)       # one sample per period, none skipped
+    assert inputs and inputs[0][0] == ["w1", "bad"] and inputs[0][1] % 500_000 == 0
+    assert s.wob_setpoint_n == 100e3
+    assert diags and diags[-1].values["rejected_inputs"] == "1"
+    assert diags[-1].level >= 1 or any(d.level == 1 for d in diags)
+
+
+def test_runner_keeps_real_time(string_cfg):
+    s = make_session(string_cfg)
+    samples = []
+    p = Pacer(DT, 1.0)
+    r = RigRunner(s, p, 1, samples.append)
+    t0 = time.monotonic()
+    r.start()
+    time.sleep(1.0)
+    r.stop()
+    wall = time.monotonic() - t0
+    st = p.stats()
+    assert st.sim_time_s == pytest.approx(wall, abs=0.05)   # loose: shared CI machine
+    assert abs(len(samples) - st.steps) <= 1
