@@ -88,6 +88,7 @@ class Data:
     """Working set of a record for fitting (arrays of shape (n,)); cycles renumbered 0..k-1."""
 
     w: np.ndarray
+    w_model: np.ndarray
     a: np.ndarray
     wob: np.ndarray
     T: np.ndarray
@@ -123,10 +124,31 @@ def prepare(rec: Record, seg: Segmentation, max_cycles: int | None = None,
     # interleaved blocks (2 W + 10 samples) for the per-cycle b0 estimate of held-out cycles
     blk = 2 * seg.window + 10
     half = ((np.arange(idx.size) // blk) % 2).astype(bool)
-    d = Data(rec.bit_speed_rad_s[idx], seg.accel_rad_s2[idx], wob, rec.bit_torque_nm[idx],
+    d = Data(rec.bit_speed_rad_s[idx], unsmoothed_speed(rec.bit_speed_rad_s, seg.window, rec.dt_s)[idx],
+             seg.accel_rad_s2[idx], wob, rec.bit_torque_nm[idx],
              rec.time_s[idx], cyc, slip, seg.fit[idx], half, _runs(slip), seg.window, rec.dt_s,
              int(used.size), rec.wob_n is not None or bool(wob_n))
     return d, used
+
+
+def unsmoothed_speed(w: np.ndarray, window: int, dt: float) -> np.ndarray:
+    """First-order inverse of the chain's smoothing for the law's speed input [rad/s].
+
+    Block averaging plus a W-sample centred box have variance W^2/12 samples^2, so the measured
+    speed is w + (W^2 dt^2 / 24) w'' to second order; the law is evaluated at w - (W^2 dt^2/24) w''
+    (w'' by a cubic Savitzky-Golay filter over 2W + 3 samples) and its output smoothed like the data.
+    Without this, S[T(w)] - T(S[w]) ~ T'(w) w'' W^2 dt^2 / 24 is a loop drawn by the chain alone
+    wherever the law is steep and the speed curves (early slip).
+    """
+    if window <= 1:
+        return np.asarray(w, float)
+    from scipy.signal import savgol_filter
+
+    n = 2 * window + 3
+    if n >= w.size:
+        return np.asarray(w, float)
+    w2 = savgol_filter(w, n | 1, 3, deriv=2, delta=dt)
+    return w - (window * window * dt * dt / 24.0) * w2
 
 
 def unpack(spec: ModelSpec, x: np.ndarray) -> dict[str, float]:
@@ -162,13 +184,14 @@ def components(spec: ModelSpec, x: np.ndarray, d: Data) -> tuple[np.ndarray, np.
     law = law_of(spec, p)
     si = d.slip_idx()
     u = np.zeros(d.w.size)
-    u[si] = law.torque(d.w[si], d.a[si], d.wob[si])
+    u[si] = law.torque(d.w_model[si], d.a[si], d.wob[si])
     A = np.where(d.slip, 0.0, d.T)
     if "sensor_lag" in spec.causes:
         alpha = float(np.exp(-d.dt / p["tau_s"]))
         B = np.zeros_like(u)
+        bq = 0.5 * (1.0 - alpha)  # trapezoidal input (the chain averages over each sample interval)
         for s, e in zip(*d.runs):
-            B[s:e] = lfilter([1.0 - alpha], [1.0, -alpha], u[s:e])
+            B[s:e], _ = lfilter([bq, bq], [1.0, -alpha], u[s:e], zi=[bq * u[s]])
             A[s:e] = d.T[s] * alpha ** np.arange(1, e - s + 1)
     else:
         B = u
@@ -214,7 +237,7 @@ class Fit:
 def _basis_init(d: Data, mask: np.ndarray, exps: list[tuple[float, float]],
                 b3s: np.ndarray) -> tuple[float, float, float, float]:
     """Grid over (b4, b5, b3) with T ~ b0 u0 + c u1 solved linearly; returns best (b2, b3, b4, b5)."""
-    w, a, f, T = d.w[mask], d.a[mask], d.wob[mask], d.T[mask]
+    w, a, f, T = d.w_model[mask], d.a[mask], d.wob[mask], d.T[mask]
     u0 = ReversibleLaw(b0=1.0, b2=0.0).torque(w, a, f)
     best = (np.inf, PAPER["b2"], PAPER["b3"], 1.0, 2.0)
     for b4, b5 in exps:
@@ -254,7 +277,7 @@ def initial_x(spec: ModelSpec, d: Data, mask: np.ndarray, parent: Fit | None = N
         if "beta1" in p:
             cand = [[p["beta1"], np.log(p["beta2"])]]
         else:
-            cand = [[b1, np.log(b2)] for b1 in (0.1, 0.3) for b2 in (2.0, 10.0, 50.0)]
+            cand = [[b1, np.log(b2)] for b1 in (0.05, 0.15, 0.3, 0.5) for b2 in (1.0, 3.0, 10.0, 30.0, 100.0)]
     if "sensor_lag" in spec.causes:
         taus = [p["tau_s"]] if "tau_s" in p else [0.02, 0.05, 0.1, 0.2, 0.4]
         cand = [c + [np.log(t)] for c in cand for t in taus]

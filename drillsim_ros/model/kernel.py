@@ -36,11 +36,13 @@ LAW_SIZE = 12
 # Per-point scalar state, array of shape (P, S_SIZE)
 S_TIME, S_THETA_TOP, S_OMEGA_TOP, S_OMEGA_TOP_DOT, S_OMEGA_SET, S_WOB = range(6)
 S_BIT_SPEED, S_BIT_ACCEL, S_BIT_TORQUE = 6, 7, 8
-S_SIZE = 9
+S_BIT_DTDW, S_BIT_DTDA = 9, 10  # partials of the law at the last solve (Newton's first guess)
+S_SIZE = 11
 
 # Per-point running statistics since the last reset, shape (P, ST_SIZE)
 ST_MIN_BIT_SPEED, ST_MAX_BIT_SPEED, ST_STEPS, ST_SUM_BIT_TORQUE, ST_SUM_BIT_SPEED = range(5)
-ST_SIZE = 5
+ST_SOLVER_ITERATIONS = 5  # implicit scheme: total Newton iterations (solver effort)
+ST_SIZE = 6
 
 # Recorded channels, array of shape (n_records, P, CH_SIZE)
 CH_TIME, CH_TOP_SPEED, CH_BIT_ANGLE, CH_BIT_SPEED, CH_BIT_ACCEL, CH_BIT_TORQUE = range(6)
@@ -62,6 +64,16 @@ SPEED_LIMIT_RAD_S = 1.0e4
 _NEWTON_MAX_IT = 80
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_TANH_ONE = 19.5  # |z| > 19.5: tanh(z) == +-1.0 exactly in double precision
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _tanh(z):
+    if z > _TANH_ONE:
+        return 1.0
+    if z < -_TANH_ONE:
+        return -1.0
+    return math.tanh(z)
 
 
 @_jit
@@ -74,8 +86,8 @@ def law_torque(p, w, a, wob):
     if y > 0.0 and p[LAW_B2] != 0.0:
         ly = math.log(y)
         frac = p[LAW_B2] * math.exp(p[LAW_B4] * ly) / (1.0 + p[LAW_B3] * math.exp(p[LAW_B5] * ly))
-    h = p[LAW_BETA1] * math.tanh(p[LAW_BETA2] * p[LAW_ACCEL_SCALE] * a) * s  # Eq. 13
-    return wob / p[LAW_WOB_REF] * p[LAW_B0] * (math.tanh(p[LAW_B1] * x) + s * frac * (1.0 + h))
+    h = p[LAW_BETA1] * _tanh(p[LAW_BETA2] * p[LAW_ACCEL_SCALE] * a) * s  # Eq. 13
+    return wob / p[LAW_WOB_REF] * p[LAW_B0] * (_tanh(p[LAW_B1] * x) + s * frac * (1.0 + h))
 
 
 @_jit
@@ -85,8 +97,8 @@ def law_torque_array(p, w, a, wob, out):
 
 
 @_jit
-def _law_with_slope(p, w, a, wob, inv_dt):
-    """(T, dT/dw) with a = (w - w_prev)/dt, so the slope includes dT/da / dt."""
+def _law_with_slope(p, w, a, wob):
+    """(T, dT/dw, dT/da): torque and its partial derivatives at (w, a)."""
     x = p[LAW_SPEED_SCALE] * w
     y = abs(x)
     s = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
@@ -100,14 +112,14 @@ def _law_with_slope(p, w, a, wob, inv_dt):
         frac = p[LAW_B2] * yb4 / den
         dfrac = frac * (p[LAW_B4] / y - p[LAW_B5] * b3yb5 / (y * den))  # d frac / dy
     k = wob / p[LAW_WOB_REF] * p[LAW_B0]
-    th = math.tanh(p[LAW_B1] * x)
+    th = _tanh(p[LAW_B1] * x)
     ka = p[LAW_BETA2] * p[LAW_ACCEL_SCALE]
-    ta = math.tanh(ka * a)
+    ta = _tanh(ka * a) if p[LAW_BETA1] != 0.0 else 0.0
     h = p[LAW_BETA1] * ta * s
     torque = k * (th + s * frac * (1.0 + h))
     dtorque_dw = k * p[LAW_SPEED_SCALE] * (p[LAW_B1] * (1.0 - th * th) + dfrac * (1.0 + h))
-    dtorque_dw += k * frac * p[LAW_BETA1] * ka * (1.0 - ta * ta) * inv_dt
-    return torque, dtorque_dw
+    dtorque_da = k * frac * p[LAW_BETA1] * ka * (1.0 - ta * ta)
+    return torque, dtorque_dw, dtorque_da
 
 
 @_jit
@@ -117,8 +129,8 @@ def solve_bit_speed(p, w_star, c, w_prev, wob, dt, w_guess):
     Safeguarded Newton (rtsafe): the bracket [w* - c T_max, w* + c T_max] always holds the root;
     a Newton step that leaves it or does not halve the previous step is replaced by bisection, so
     the iteration converges even where F is not smooth (|w|^b4 at w = 0, relay-like H).
-    Converged when the correction is below 1e-11 (1 + |w|) rad/s. Returns (w, T, iterations);
-    iterations < 0 if the bracket did not shrink to 1e-9 rad/s.
+    Converged when the correction is below 1e-9 (1 + |w|) rad/s. Returns (w, T, dT/dw, dT/da,
+    iterations) at the returned point; iterations < 0 if the bracket did not shrink to 1e-9 rad/s.
     """
     tb = p[LAW_TMAX_PER_N] * wob
     lo = w_star - c * tb
@@ -127,27 +139,28 @@ def solve_bit_speed(p, w_star, c, w_prev, wob, dt, w_guess):
     w = min(max(w_guess, lo), hi)
     dx_old = hi - lo
     for it in range(_NEWTON_MAX_IT):
-        t, dt_dw = _law_with_slope(p, w, (w - w_prev) * inv_dt, wob, inv_dt)
+        t, t_w, t_a = _law_with_slope(p, w, (w - w_prev) * inv_dt, wob)
         f = w + c * t - w_star
         if f == 0.0:
-            return w, t, it + 1
+            return w, t, t_w, t_a, it + 1
         if f > 0.0:
             hi = w
         else:
             lo = w
-        slope = 1.0 + c * dt_dw
+        slope = 1.0 + c * (t_w + t_a * inv_dt)  # dF/dw, a = (w - w_prev)/dt
         step = f / slope if slope > 0.0 else 2.0 * dx_old
         w_new = w - step
         if not (lo < w_new < hi) or abs(step) > 0.5 * dx_old:
             w_new = 0.5 * (lo + hi)
             step = w - w_new
         dx_old = abs(step)
-        if dx_old <= 1e-11 * (1.0 + abs(w)):
-            # converged: return the evaluated point, so T = T(w, a) exactly; |F(w)| <= 1e-11 rad/s
-            return w, t, it + 1
+        if dx_old <= 1e-9 * (1.0 + abs(w)):
+            # converged (Newton: the error of w is ~ the last correction). Return the evaluated
+            # point, so the published T = T(w, a) exactly; |F(w)| <= 1e-9 rad/s.
+            return w, t, t_w, t_a, it + 1
         w = w_new
-    t = law_torque(p, w, (w - w_prev) * inv_dt, wob)
-    return w, t, (_NEWTON_MAX_IT if hi - lo < 1e-9 else -1)
+    t, t_w, t_a = _law_with_slope(p, w, (w - w_prev) * inv_dt, wob)
+    return w, t, t_w, t_a, (_NEWTON_MAX_IT if hi - lo < 1e-9 else -1)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -186,11 +199,14 @@ def _advance(q, v, s, status, stats, kk, dd, phib, phit, r, romc, p, dt, n_steps
         acc = s[ip, S_BIT_ACCEL]
         torque = s[ip, S_BIT_TORQUE]
         om_dot = s[ip, S_OMEGA_TOP_DOT]
+        t_w = s[ip, S_BIT_DTDW]
+        t_a = s[ip, S_BIT_DTDA]
         wmin = stats[ip, ST_MIN_BIT_SPEED]
         wmax = stats[ip, ST_MAX_BIT_SPEED]
         nst = stats[ip, ST_STEPS]
         sum_t = stats[ip, ST_SUM_BIT_TORQUE]
         sum_w = stats[ip, ST_SUM_BIT_SPEED]
+        n_it = stats[ip, ST_SOLVER_ITERATIONS]
         bad = STATUS_OK
         for i in range(n_steps):
             om_dot = _top_drive_accel(om, om_set, td_tau, td_amax, dt)
@@ -213,9 +229,17 @@ def _advance(q, v, s, status, stats, kk, dd, phib, phit, r, romc, p, dt, n_steps
                 for j in range(m):
                     vp[j] = (vp[j] - dt * (kk[j] * qp[j] + r[j] * om_dot)) * inv[j]
                     w_star += phib[j] * vp[j]
-                w_new, torque, its = solve_bit_speed(p, w_star, c, w, wob, dt, w_star - c * torque)
+                # first guess: the law linearised about the previous step's (w, a), which makes
+                # one Newton evaluation enough wherever the law is smooth
+                lin = t_w + t_a / dt
+                den = 1.0 + c * lin
+                guess = w_star - c * torque
+                if den > 0.5:
+                    guess = (w_star - c * (torque - t_a * acc) + c * lin * w) / den
+                w_new, torque, t_w, t_a, its = solve_bit_speed(p, w_star, c, w, wob, dt, guess)
                 if its < 0:
                     bad = STATUS_NO_ROOT
+                n_it += abs(its)
                 for j in range(m):
                     vp[j] -= dt * phib[j] * inv[j] * torque
                     qp[j] += dt * vp[j]
@@ -261,11 +285,14 @@ def _advance(q, v, s, status, stats, kk, dd, phib, phit, r, romc, p, dt, n_steps
         s[ip, S_BIT_SPEED] = w
         s[ip, S_BIT_ACCEL] = acc
         s[ip, S_BIT_TORQUE] = torque
+        s[ip, S_BIT_DTDW] = t_w
+        s[ip, S_BIT_DTDA] = t_a
         stats[ip, ST_MIN_BIT_SPEED] = wmin
         stats[ip, ST_MAX_BIT_SPEED] = wmax
         stats[ip, ST_STEPS] = nst
         stats[ip, ST_SUM_BIT_TORQUE] = sum_t
         stats[ip, ST_SUM_BIT_SPEED] = sum_w
+        stats[ip, ST_SOLVER_ITERATIONS] = n_it
 
 
 # One source, two compilations: serial (low call overhead, for P = 1) and multi-threaded.

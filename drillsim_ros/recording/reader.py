@@ -357,12 +357,18 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError("recover: output must differ from input")
+    with open(src, "rb") as fh:  # fail before creating any output
+        if fh.read(8) != fmt.MAGIC:
+            raise RecordingError(f"{src}: not an MCAP file (bad magic)")
     res = ScanResult()
     schemas: dict[int, tuple[str, str, bytes]] = {}
     topics: dict[int, str] = {}
     counts: dict[str, int] = {}
     t0, t1, n = -1, 0, 0
-    w = McapRecorder(dst, flush_interval_s=60.0, chunk_size=chunk_size, fsync=False)
+    tmp = dst.with_name(dst.name + ".part")
+    if tmp.resolve() == src.resolve():
+        tmp = dst.with_name(dst.name + ".recovering")
+    w = McapRecorder(dst, flush_interval_s=60.0, chunk_size=chunk_size, fsync=False, part_path=tmp)
     try:
         for kind, obj in scan(src, res):
             if kind == "message":

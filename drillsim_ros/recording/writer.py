@@ -119,18 +119,19 @@ class McapRecorder:
     and fsync'ed; ``chunk_size`` (bytes, uncompressed) — a chunk is also closed when it gets this
     large; ``compression`` ``"zstd"`` (default), ``"lz4"`` or ``""``; ``fsync`` (default True);
     ``max_pending_bytes`` — backlog beyond which new messages are dropped (counted) instead of
-    growing memory without bound.
+    growing memory without bound; ``part_path`` — temporary name (default ``<path>.part``).
     """
 
     def __init__(self, path: str | os.PathLike[str], flush_interval_s: float = 1.0, *,
                  chunk_size: int = 768 * 1024, compression: str = "zstd", fsync: bool = True,
-                 max_pending_bytes: int = 256 * 1024 * 1024, custom_data: Mapping[str, str] | None = None):
+                 max_pending_bytes: int = 256 * 1024 * 1024, custom_data: Mapping[str, str] | None = None,
+                 part_path: str | os.PathLike[str] | None = None):
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
         if chunk_size <= 0:
             raise ValueError(f"chunk_size must be > 0, got {chunk_size!r}")
         self.path = Path(path)
-        self.part_path = self.path.with_name(self.path.name + ".part")
+        self.part_path = Path(part_path) if part_path else self.path.with_name(self.path.name + ".part")
         self.flush_interval_s = float(flush_interval_s)
         self.chunk_size = int(chunk_size)
         self.compression = compression
@@ -144,6 +145,7 @@ class McapRecorder:
         self._fh = open(self.part_path, "wb")  # closed in close()
         self._pos = 0
         self._emit(fmt.MAGIC + fmt.header("ros2", _library()))
+        self._fh.flush()  # a .part file is a valid MCAP prefix from the start
 
         self._lock = threading.Lock()
         self._wake = threading.Event()

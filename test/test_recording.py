@@ -1,0 +1,401 @@
+"""MCAP recorder: rosbag2 layout, independent readers (rosbags, mcap_ros2), durability, recovery."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import exe_env, wait_for
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from drillsim_ros.recording import McapRecorder, read_messages, recover, scan
+from drillsim_ros.recording.qos import qos_from_yaml, qos_yaml
+from drillsim_ros.recording.reader import ScanResult
+from drillsim_ros.recording.schemas import DELIMITER, full_definition, share_prefixes, type_hash
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+DT_NS = 500_000  # 2 kHz samples
+T0_NS = 3_000_000_000
+
+
+def _js(i: int) -> JointState:
+    m = JointState(name=["top_drive", "bit"], position=[0.001 * i, -0.002 * i],
+                   velocity=[12.5, 0.01 * i], effort=[1e4 + i, 2e4 - i])
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(T0_NS + i * DT_NS, 1_000_000_000)
+    return m
+
+
+def _record_synthetic(path: Path, n: int = 3000, flush_interval_s: float = 1.0) -> McapRecorder:
+    rec = McapRecorder(path, flush_interval_s=flush_interval_s, chunk_size=64 * 1024)
+    rec.add_topic("/bit/speed", "std_msgs/msg/Float64", STATE)
+    rec.add_topic("/joint_states", "sensor_msgs/msg/JointState", STATE)
+    rec.add_topic("/wob_setpoint", "std_msgs/msg/Float64", LATCHED)
+    rec.add_topic("/clock", "rosgraph_msgs/msg/Clock", QoSProfile(depth=10))
+    for i in range(n):
+        t = T0_NS + i * DT_NS
+        rec.write("/bit/speed", Float64(data=0.5 * i - 100.0), t)
+        rec.write("/joint_states", _js(i), t)
+        c = Clock()
+        c.clock.sec, c.clock.nanosec = divmod(t, 1_000_000_000)
+        rec.write("/clock", c, t)
+        if i % 1000 == 0:
+            rec.write("/wob_setpoint", Float64(data=2.45e5 + i), t, publish_time_ns=t - 1000)
+    rec.close()
+    return rec
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "session.mcap"
+    rec = _record_synthetic(path)
+    assert rec.stats.dropped == 0
+    return path
+
+
+# ------------------------------------------------------------------ schema / QoS text
+def test_full_definition_is_rosbag2_concatenation():
+    text = full_definition("sensor_msgs/msg/JointState")
+    own = next(p / "share/sensor_msgs/msg/JointState.msg" for p in share_prefixes()
+               if (p / "share/sensor_msgs/msg/JointState.msg").is_file()).read_text()
+    assert text.startswith(own)  # top-level definition first, no delimiter
+    blocks = text[len(own):].split("\n" + DELIMITER)
+    assert blocks[0] == ""
+    names = [b.split("\n", 1)[0] for b in blocks[1:]]
+    assert names == ["MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]  # depth first, as written
+    # a dependency reached twice is included once (Header via DiagnosticArray and DiagnosticStatus)
+    diag = full_definition("diagnostic_msgs/msg/DiagnosticArray")
+    assert diag.count("MSG: std_msgs/Header\n") == 1 and diag.count("MSG: builtin_interfaces/Time\n") == 1
+    assert "MSG: diagnostic_msgs/KeyValue\n" in diag
+    assert full_definition("std_msgs/Float64") == full_definition("std_msgs/msg/Float64")
+    with pytest.raises(LookupError):
+        full_definition("std_msgs/msg/NoSuchType")
+
+
+def test_type_hash_equals_what_rmw_reports():
+    import rclpy
+    rclpy.init()
+    try:
+        node = rclpy.create_node("type_hash_probe")
+        node.create_publisher(JointState, "/type_hash_probe", 1)
+        info = node.get_publishers_info_by_topic("/type_hash_probe")
+        assert len(info) == 1
+        assert str(info[0].topic_type_hash) == type_hash("sensor_msgs/msg/JointState")
+        assert type_hash("sensor_msgs/msg/JointState").startswith("RIHS01_")
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
+def test_qos_yaml_layout_and_round_trip():
+    q = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=7, reliability=ReliabilityPolicy.BEST_EFFORT,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    text = qos_yaml([q])
+    assert text.splitlines()[:4] == ["- history: keep_last", "  depth: 7", "  reliability: best_effort",
+                                     "  durability: transient_local"]
+    assert "  deadline:\n    sec: 9223372036\n    nsec: 854775807" in text  # unspecified = infinite
+    assert text.endswith("avoid_ros_namespace_conventions: false")
+    (back,) = qos_from_yaml(text)
+    assert (back.history, back.depth, back.reliability, back.durability) == (
+        q.history, q.depth, q.reliability, q.durability)
+    assert qos_from_yaml("") == [] and qos_from_yaml(": bad: [") == []
+
+
+def test_float64_fast_path_is_exact_cdr():
+    p = Path(os.environ.get("TMPDIR", "/tmp")) / f"fast_{os.getpid()}.mcap"
+    vals = [0.0, -0.0, 1.5, -1e300, 5e-324, math.inf, -math.inf, math.nan, 123.456]
+    rec = McapRecorder(p)
+    rec.add_topic("/x", "std_msgs/msg/Float64", STATE)
+    for i, v in enumerate(vals):
+        rec.write("/x", Float64(data=v), i)
+    rec.close()
+    raw = [bytes(m.data) for _, _, m in make_reader(open(p, "rb")).iter_messages()]  # noqa: SIM115
+    assert raw == [serialize_message(Float64(data=v)) for v in vals]
+    p.unlink()
+
+
+# ------------------------------------------------------------------ file layout + both readers
+def test_file_layout_is_rosbag2_mcap(recorded: Path):
+    assert recorded.is_file() and not recorded.with_name(recorded.name + ".part").exists()
+    with open(recorded, "rb") as fh:
+        r = make_reader(fh)
+        assert r.get_header().profile == "ros2"
+        s = r.get_summary()
+        assert s.statistics.message_count == 3 * 3000 + 3
+        assert s.statistics.chunk_count > 1
+        by_topic = {c.topic: c for c in s.channels.values()}
+        for topic, typ in [("/bit/speed", "std_msgs/msg/Float64"), ("/joint_states", "sensor_msgs/msg/JointState"),
+                           ("/clock", "rosgraph_msgs/msg/Clock")]:
+            ch = by_topic[topic]
+            sc = s.schemas[ch.schema_id]
+            assert (sc.name, sc.encoding, ch.message_encoding) == (typ, "ros2msg", "cdr")
+            assert sc.data.decode() == full_definition(typ)
+            assert ch.metadata["topic_type_hash"] == type_hash(typ)
+        assert qos_from_yaml(by_topic["/wob_setpoint"].metadata["offered_qos_profiles"])[0].durability \
+            == DurabilityPolicy.TRANSIENT_LOCAL
+        assert {c.compression for c in s.chunk_indexes} == {"zstd"}
+        (meta,) = [m for m in r.iter_metadata() if m.name == "rosbag2"]
+        bag = yaml.safe_load(meta.metadata["serialized_metadata"])
+    assert bag["version"] == 9 and bag["storage_identifier"] == "mcap" and bag["ros_distro"] == "jazzy"
+    assert bag["message_count"] == 9003
+    assert bag["starting_time"]["nanoseconds_since_epoch"] == T0_NS
+    assert bag["duration"]["nanoseconds"] == 2999 * DT_NS
+    topics = {t["topic_metadata"]["name"]: t for t in bag["topics_with_message_count"]}
+    assert topics["/bit/speed"]["message_count"] == 3000 and topics["/wob_setpoint"]["message_count"] == 3
+    assert topics["/joint_states"]["topic_metadata"]["offered_qos_profiles"] == yaml.safe_load(
+        by_topic["/joint_states"].metadata["offered_qos_profiles"])
+    assert bag["relative_file_paths"] == [recorded.name]
+    # every record (incl. chunk CRCs and the summary CRC) validates
+    with open(recorded, "rb") as fh:
+        assert sum(1 for _ in StreamReader(fh, validate_crcs=True).records) > 0
+
+
+def _expected(topic: str, i: int):
+    if topic == "/bit/speed":
+        return 0.5 * i - 100.0
+    return None
+
+
+def test_mcap_ros2_decoder_reads_values(recorded: Path):
+    seen: dict[str, list] = {}
+    with open(recorded, "rb") as fh:
+        for _, ch, m, dec in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                log_time_order=True):
+            seen.setdefault(ch.topic, []).append((m.log_time, m.publish_time, dec))
+    assert {k: len(v) for k, v in seen.items()} == {"/bit/speed": 3000, "/joint_states": 3000,
+                                                    "/wob_setpoint": 3, "/clock": 3000}
+    assert [d.data for _, _, d in seen["/bit/speed"]] == [0.5 * i - 100.0 for i in range(3000)]
+    assert [t for t, _, _ in seen["/bit/speed"]] == [T0_NS + i * DT_NS for i in range(3000)]
+    js = seen["/joint_states"][1234][2]
+    ref = _js(1234)
+    assert list(js.name) == ref.name and list(js.position) == list(ref.position)
+    assert list(js.effort) == list(ref.effort) and js.header.stamp.nanosec == ref.header.stamp.nanosec
+    assert [(t - p, d.data) for t, p, d in seen["/wob_setpoint"]] == [(1000, 2.45e5 + i) for i in (0, 1000, 2000)]
+    assert all(d.clock.sec * 10**9 + d.clock.nanosec == t for t, _, d in seen["/clock"])
+
+
+def test_rosbags_reads_bare_mcap(recorded: Path):
+    from rosbags.highlevel import AnyReader
+    with AnyReader([recorded]) as reader:
+        assert reader.message_count == 9003
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts == {"/bit/speed": 3000, "/joint_states": 3000, "/wob_setpoint": 3, "/clock": 3000}
+        conn = next(c for c in reader.connections if c.topic == "/joint_states")
+        (qos,) = conn.ext.offered_qos_profiles
+        assert qos.depth == 50 and qos.reliability.name == "RELIABLE"
+        speeds, js_pos = [], []
+        for c, t, raw in reader.messages():
+            msg = reader.deserialize(raw, c.msgtype)
+            if c.topic == "/bit/speed":
+                speeds.append((t, msg.data))
+            elif c.topic == "/joint_states":
+                js_pos.append(list(msg.position))
+    assert speeds == [(T0_NS + i * DT_NS, 0.5 * i - 100.0) for i in range(3000)]
+    assert js_pos[2999] == list(_js(2999).position)
+
+
+def test_read_messages_round_trip(recorded: Path):
+    got = [(t, lt, m.data) for t, _, lt, m in read_messages(recorded, topics=["/bit/speed"])]
+    assert got == [("/bit/speed", T0_NS + i * DT_NS, 0.5 * i - 100.0) for i in range(3000)]
+    types = {t: ty for t, ty, _, _ in read_messages(recorded)}
+    assert types["/joint_states"] == "sensor_msgs/msg/JointState"
+
+
+# ------------------------------------------------------------------ API contract
+def test_write_contract_errors(tmp_path: Path):
+    rec = McapRecorder(tmp_path / "c.mcap")
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)  # same again: no-op
+    with pytest.raises(ValueError):
+        rec.add_topic("/a", "sensor_msgs/msg/JointState", STATE)
+    with pytest.raises(KeyError):
+        rec.write("/undeclared", Float64(), 0)
+    with pytest.raises(TypeError):
+        rec.write("/a", JointState(), 0)
+    with pytest.raises(ValueError):
+        rec.write("/a", Float64(), -1)
+    rec.write("/a", Float64(data=1.0), 5)
+    rec.close()
+    rec.close()  # idempotent
+    rec.write("/a", Float64(data=2.0), 6)  # after close: dropped, counted, no exception
+    assert rec.stats.dropped == 1 and rec.stats.messages == 1
+    assert [m.data for *_, m in read_messages(tmp_path / "c.mcap")] == [1.0]
+    with pytest.raises(ValueError):
+        McapRecorder(tmp_path / "d.mcap", flush_interval_s=0)
+
+
+def test_out_of_order_times_are_indexed_sorted(tmp_path: Path):
+    p = tmp_path / "ooo.mcap"
+    rec = McapRecorder(p)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    times = [5, 3, 9, 1, 7]
+    for t in times:
+        rec.write("/a", Float64(data=float(t)), t)
+    rec.close()
+    assert [m.data for *_, m in read_messages(p)] == sorted(float(t) for t in times)
+
+
+def test_threads_write_concurrently(tmp_path: Path):
+    import threading
+    p = tmp_path / "thr.mcap"
+    rec = McapRecorder(p, chunk_size=4096)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    rec.add_topic("/b", "std_msgs/msg/Float64", STATE)
+
+    def run(topic: str) -> None:
+        for i in range(5000):
+            rec.write(topic, Float64(data=float(i)), i * 1000)
+
+    th = [threading.Thread(target=run, args=(t,)) for t in ("/a", "/b")]
+    for t in th:
+        t.start()
+    for t in th:
+        t.join()
+    rec.close()
+    vals: dict[str, list[float]] = {"/a": [], "/b": []}
+    for topic, _, _, m in read_messages(p):
+        vals[topic].append(m.data)
+    assert vals["/a"] == vals["/b"] == [float(i) for i in range(5000)]
+
+
+# ------------------------------------------------------------------ durability and recovery
+def test_chunks_reach_disk_every_flush_interval(tmp_path: Path):
+    p = tmp_path / "live.mcap"
+    rec = McapRecorder(p, flush_interval_s=0.2)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    for i in range(100):
+        rec.write("/a", Float64(data=float(i)), i)
+    part = p.with_name(p.name + ".part")
+
+    def on_disk() -> int:
+        return sum(1 for k, _ in scan(part) if k == "message")
+
+    assert wait_for(lambda: on_disk() == 100, 2.0)  # still open, small chunk: written by the timer
+    rec.close()
+    assert not part.exists() and p.exists()
+
+
+def test_recover_truncated_file(tmp_path: Path, recorded: Path):
+    data = recorded.read_bytes()
+    with open(recorded, "rb") as fh:
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    # cut in the middle of the 3rd chunk: chunks 1 and 2 must survive, nothing after
+    cut = chunks[2].chunk_start_offset + chunks[2].chunk_length // 2
+    part = tmp_path / "cut.mcap.part"
+    part.write_bytes(data[:cut])
+    expect = sum(sum(1 for _ in _chunk_messages(recorded, c)) for c in chunks[:2])
+    res = ScanResult()
+    assert sum(1 for k, _ in scan(part, res) if k == "message") == expect
+    assert not res.complete and res.truncated_at == chunks[2].chunk_start_offset
+    out = tmp_path / "cut.mcap"
+    r = subprocess.run([sys.executable, "-m", "drillsim_ros", "replay", "--recover", str(part), str(out)],
+                       env=exe_env(), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert f"recovered {expect} messages" in r.stdout
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        assert reader.message_count == expect
+    vals = [m.data for _, _, _, m in read_messages(out, ["/bit/speed"])]
+    assert vals == [0.5 * i - 100.0 for i in range(len(vals))] and len(vals) > 0
+    # garbage input
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file")
+    assert subprocess.run([sys.executable, "-m", "drillsim_ros", "replay", "--recover", str(bad),
+                           str(tmp_path / "x.mcap")], env=exe_env(), capture_output=True,
+                          timeout=60).returncode == 1
+
+
+def _chunk_messages(path: Path, chunk_index):
+    with open(path, "rb") as fh:
+        fh.seek(chunk_index.chunk_start_offset)
+        sr = StreamReader(fh, skip_magic=True, emit_chunks=False)
+        for rec in sr.records:
+            if type(rec).__name__ == "Message":
+                yield rec
+            if type(rec).__name__ in ("MessageIndex",):
+                return
+
+
+_WRITER_SCRIPT = textwrap.dedent("""
+    import sys, time
+    from rclpy.qos import QoSProfile
+    from std_msgs.msg import Float64
+    from drillsim_ros.recording import McapRecorder
+    rec = McapRecorder(sys.argv[1], flush_interval_s=1.0)
+    rec.add_topic("/bit/speed", "std_msgs/msg/Float64", QoSProfile(depth=10))
+    t0 = time.monotonic()
+    i = 0
+    while True:  # 2 kHz in real time until killed
+        due = t0 + i * 5e-4
+        while time.monotonic() < due:
+            time.sleep(2e-4)
+        rec.write("/bit/speed", Float64(data=float(i)), i * 500_000)
+        i += 1
+        if i % 200 == 0:
+            print(i, flush=True)
+""")
+
+
+def test_sigkill_loses_at_most_about_one_second(tmp_path: Path):
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", _WRITER_SCRIPT, str(path)], env=exe_env(),
+                            stdout=subprocess.PIPE, text=True)
+    last = 0
+    try:
+        start = time.monotonic()
+        while time.monotonic() - start < 30:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            last = int(line)
+            if last >= 2000 * 3.5:  # 3.5 s of data
+                break
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert last >= 7000, "writer subprocess did not run"
+    part = path.with_name(path.name + ".part")
+    assert part.exists() and not path.exists()
+    out = tmp_path / "recovered.mcap"
+    rep = recover(part, out)
+    vals = [m.data for *_, m in read_messages(out)]
+    assert vals == [float(i) for i in range(len(vals))]  # an intact prefix, nothing garbled
+    lost_s = (last - len(vals)) / 2000.0
+    # flush every 1.0 s; chunk compression/write adds a few ms; allow 0.3 s for a loaded machine
+    print(f"SIGKILL after {last / 2000:.2f} s: recovered {len(vals)} messages, lost {lost_s:.3f} s")
+    assert lost_s <= 1.3, f"lost {lost_s:.2f} s of data"
+    assert rep.messages == len(vals) and not rep.input_complete
+
+
+def test_write_is_cheap(tmp_path: Path):
+    """The sim thread's cost per recorded Float64 (typ. 2-4 µs; bound generous for a shared machine)."""
+    rec = McapRecorder(tmp_path / "speed.mcap")
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    m = Float64(data=1.0)
+    n = 50_000
+    t = time.process_time()
+    for i in range(n):
+        rec.write("/a", m, i)
+    per = (time.process_time() - t) / n
+    rec.close()
+    assert per < 40e-6, f"{per * 1e6:.1f} µs per write"
+    assert struct.calcsize("<BQHIQQ") == 31

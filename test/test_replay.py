@@ -1,0 +1,164 @@
+"""``replay`` over real DDS: a recorded synthetic stream is republished by a subprocess and
+received here; counts, values, relative timing and /clock must reproduce the recording."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from conftest import wait_for
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from drillsim_ros.nodes import replay
+from drillsim_ros.recording import McapRecorder
+
+STATE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+T0_NS = 7_250_000_000  # recording starts at sim time 7.25 s
+SPEED_DT_NS = 5_000_000  # /bit/speed at 200 Hz
+JS_EVERY = 4  # /joint_states at 50 Hz
+N = 400  # 2.0 s of recording
+
+
+def _write_recording(path: Path) -> None:
+    rec = McapRecorder(path)
+    rec.add_topic("/bit/speed", "std_msgs/msg/Float64", STATE)
+    rec.add_topic("/joint_states", "sensor_msgs/msg/JointState", STATE)
+    rec.add_topic("/wob_setpoint", "std_msgs/msg/Float64", LATCHED)
+    rec.add_topic("/clock", "rosgraph_msgs/msg/Clock", QoSProfile(depth=10))  # must not be re-sent
+    for i in range(N):
+        t = T0_NS + i * SPEED_DT_NS
+        rec.write("/bit/speed", Float64(data=10.0 + 0.25 * i), t)  # ramp
+        if i % JS_EVERY == 0:
+            m = JointState(name=["top_drive", "bit"], position=[0.1 * i, 0.05 * i],
+                           velocity=[12.566, 0.02 * i], effort=[1.0e4, 2.0e4 + i])
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 1_000_000_000)
+            rec.write("/joint_states", m, t)
+        c = Clock()
+        c.clock.sec = 999  # bogus on purpose: replay publishes /clock from log times instead
+        rec.write("/clock", c, t)
+    rec.write("/wob_setpoint", Float64(data=1.0e5), T0_NS + 100 * SPEED_DT_NS)
+    rec.close()
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("replay") / "synthetic.mcap"
+    _write_recording(p)
+    return p
+
+
+class Listener:
+    """Subscriptions on the replayed topics; stores (wall receive time, message)."""
+
+    def __init__(self) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node("replay_test_listener")
+        self.speed: list[tuple[float, float]] = []
+        self.js: list[tuple[float, JointState]] = []
+        self.clock: list[int] = []
+        self.wob: list[float] = []
+        n = self.node
+        self.subs = [
+            n.create_subscription(Float64, "/bit/speed",
+                                  lambda m: self.speed.append((time.monotonic(), m.data)), STATE),
+            n.create_subscription(JointState, "/joint_states",
+                                  lambda m: self.js.append((time.monotonic(), m)), STATE),
+            n.create_subscription(Float64, "/wob_setpoint", lambda m: self.wob.append(m.data), LATCHED),
+            n.create_subscription(Clock, "/clock",
+                                  lambda m: self.clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
+                                  QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)),
+        ]
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(n)
+        self.th = threading.Thread(target=self.ex.spin, daemon=True)
+        self.th.start()
+
+    def clear(self) -> None:
+        for x in (self.speed, self.js, self.clock, self.wob):
+            x.clear()
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+@pytest.fixture(scope="module")
+def listener():
+    lis = Listener()
+    yield lis
+    lis.close()
+
+
+@pytest.mark.parametrize("rate", [1.0, 2.0])
+def test_replay_reproduces_stream(recording: Path, listener: Listener, start_exe, rate: float):
+    listener.clear()
+    proc = start_exe("replay", str(recording), "--rate", str(rate), "--wait-for-subscribers")
+    assert proc.wait(60) == 0, proc.log_path.read_text()
+    assert wait_for(lambda: len(listener.speed) >= N and len(listener.js) >= N // JS_EVERY, 5.0), (
+        len(listener.speed), len(listener.js), proc.log_path.read_text())
+    time.sleep(0.2)
+    # counts and values: every message once, in order (reliable, depth 100)
+    assert [v for _, v in listener.speed] == [10.0 + 0.25 * i for i in range(N)]
+    assert len(listener.js) == N // JS_EVERY
+    for k, (_, m) in enumerate(listener.js):
+        i = k * JS_EVERY
+        assert list(m.position) == [0.1 * i, 0.05 * i] and list(m.effort) == [1.0e4, 2.0e4 + i]
+        assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == T0_NS + i * SPEED_DT_NS
+    assert listener.wob == [1.0e5]
+    # timing: receive times vs recorded times. Slope = 1/rate within 2 % (the pacer schedules
+    # against the monotonic clock, so only the start offset and per-message jitter vary); jitter
+    # p95 < 15 ms allows for a shared 2-core machine (typical: < 1 ms).
+    wall = np.array([w for w, _ in listener.speed])
+    rec_s = np.arange(N) * SPEED_DT_NS / 1e9
+    slope, icpt = np.polyfit(rec_s, wall, 1)
+    assert abs(slope * rate - 1.0) < 0.02, slope
+    resid = wall - (slope * rec_s + icpt)
+    assert np.percentile(np.abs(resid), 95) < 0.015, np.percentile(np.abs(resid), 95)
+    assert wall[-1] - wall[0] == pytest.approx(rec_s[-1] / rate, abs=0.05)
+    # /clock from log times (not the bogus recorded /clock): one per distinct log time, monotonic
+    clk = np.array(listener.clock)
+    assert clk.size == N and clk[0] == T0_NS and clk[-1] == T0_NS + (N - 1) * SPEED_DT_NS
+    assert np.all(np.diff(clk) > 0)
+
+
+def test_replay_topic_filter_loop_and_clock_rate(recording: Path, listener: Listener, start_exe):
+    listener.clear()
+    proc = start_exe("replay", str(recording), "--topics", "/bit/speed", "--loop", "--rate", "4",
+                     "--clock-hz", "20", "--wait-for-subscribers")
+    try:
+        # 2 s recording at rate 4 = 0.5 s per pass: wait for a second pass
+        assert wait_for(lambda: len(listener.speed) > N + 50, 10.0), proc.log_path.read_text()
+    finally:
+        proc.terminate()
+        assert proc.wait(10) == 0
+    assert listener.js == [] and listener.wob == []
+    vals = [v for _, v in listener.speed]
+    assert vals[:N] == [10.0 + 0.25 * i for i in range(N)] and vals[N] == 10.0  # restarted
+    clk = np.array(listener.clock)
+    assert np.all(np.diff(clk) > 0)  # keeps increasing across the loop
+    d = np.diff(clk)
+    assert d.min() >= 50_000_000  # <= 20 Hz of recorded time
+
+
+def test_bad_arguments_exit_2(recording: Path, tmp_path: Path, capsys):
+    for argv in ([], [str(recording), "--rate", "0"], [str(recording), "--rate", "nan"],
+                 [str(tmp_path / "missing.mcap")], [str(recording), "--bogus"],
+                 [str(recording), "--clock-hz", "-1"]):
+        with pytest.raises(SystemExit) as exc:
+            replay.main(argv)
+        assert exc.value.code == 2, argv
+    with pytest.raises(SystemExit) as exc:
+        replay.main(["--help"])
+    assert exc.value.code == 0
+    assert "--rate" in capsys.readouterr().out

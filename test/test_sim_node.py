@@ -1,0 +1,284 @@
+"""``sim`` node over real DDS: the node runs as a subprocess, a probe node in this process talks to it.
+
+Physics runs at real_time_factor 20 (the tests are about physics there, not real time); the
+real-time test runs at 1x with publish_rate_hz 2000.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from conftest import wait_for
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from drillsim_ros.model import Simulator, build_rom, load_string_config, make_law, rpm_to_rad_s
+from drillsim_ros.model.analysis import stick_onsets, stick_slip_frequency
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+OMEGA_PAPER = rpm_to_rad_s(120.0)
+F64_TOPICS = ("/bit/speed", "/bit/torque", "/top_drive/torque", "/stick_slip_severity")
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    c = Context()
+    rclpy.init(context=c)
+    yield c
+    rclpy.shutdown(context=c)
+
+
+class Probe:
+    """Test-side node: records the sim's topics (with receive time) and publishes setpoints."""
+
+    def __init__(self, ctx: Context, topics: tuple[str, ...]):
+        self.node = rclpy.create_node(f"sim_probe_{int(time.monotonic() * 1e3)}", context=ctx)
+        self.lock = threading.Lock()
+        self.data: dict[str, list] = {t: [] for t in topics}
+        self.diag: list[dict] = []
+        types = {"/joint_states": JointState, "/clock": Clock}
+        self.subs = [self.node.create_subscription(types.get(t, Float64), t, self._cb(t), STATE)
+                     for t in topics]
+        self.subs.append(self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10))
+        self.pub_speed = self.node.create_publisher(Float64, "/top_drive/speed_setpoint", LATCHED)
+        self.pub_wob = self.node.create_publisher(Float64, "/wob_setpoint", LATCHED)
+        self.ex = SingleThreadedExecutor(context=ctx)
+        self.ex.add_node(self.node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop:
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def _cb(self, topic: str):
+        store = self.data[topic]
+
+        def cb(msg) -> None:
+            store.append((time.monotonic(), msg))
+        return cb
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name == "drillsim: rig":
+                level = ord(st.level) if isinstance(st.level, bytes) else int(st.level)
+                self.diag.append({"level": level, "message": st.message,
+                                  **{kv.key: kv.value for kv in st.values}})
+
+    def n(self, topic: str) -> int:
+        return len(self.data[topic])
+
+    def joints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t_sim [s], velocity (n, 2), effort (n, 2), receive time) of /joint_states so far."""
+        msgs = list(self.data["/joint_states"])
+        t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in msgs])
+        vel = np.array([list(m.velocity) for _, m in msgs]).reshape(-1, 2)
+        eff = np.array([list(m.effort) for _, m in msgs]).reshape(-1, 2)
+        return t, vel, eff, np.array([r for r, _ in msgs])
+
+    def sim_time(self) -> float:
+        msgs = self.data["/joint_states"]
+        if not msgs:
+            return -1.0
+        s = msgs[-1][1].header.stamp
+        return s.sec + 1e-9 * s.nanosec
+
+    def setpoints(self, speed_rad_s: float | None = None, wob_n: float | None = None) -> None:
+        if speed_rad_s is not None:
+            self.pub_speed.publish(Float64(data=float(speed_rad_s)))
+        if wob_n is not None:
+            self.pub_wob.publish(Float64(data=float(wob_n)))
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(2.0)
+        self.ex.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def make_probe(ctx):
+    made: list[Probe] = []
+
+    def _make(*topics: str) -> Probe:
+        made.append(Probe(ctx, topics))
+        return made[-1]
+    yield _make
+    for p in made:
+        p.close()
+
+
+def core_trace(seconds: float, record_every: int, scheme: str = "implicit"):
+    """The physics core alone from the node's default start (120 RPM, 245 kN, beta1 = 0.14)."""
+    cfg = load_string_config(None)
+    sim = Simulator(build_rom(cfg), make_law("hysteretic", beta1=0.14), top_drive=cfg.top_drive,
+                    scheme=scheme)
+    sim.reset(OMEGA_PAPER, 245e3)
+    return sim.advance(int(round(seconds / 5e-4)), record_every=record_every)
+
+
+def stop_and_wait(proc, sig: int) -> int:
+    proc.send_signal(sig)
+    try:
+        return proc.wait(20)
+    except Exception:
+        raise AssertionError(f"sim did not exit after signal {sig}:\n{Path(proc.log_path).read_text()}"
+                             ) from None
+
+
+def assert_recording_matches(path: Path, probe: Probe) -> dict[str, list]:
+    """Every message the probe received is in the file, contiguous and equal (counts and values)."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    assert path.exists(), f"{path} missing"
+    assert not path.with_name(path.name + ".part").exists()
+    rec: dict[str, list] = {}
+    for m in read_ros2_messages(str(path)):
+        rec.setdefault(m.channel.topic, []).append((m.log_time_ns, m.ros_msg))
+    for topic in F64_TOPICS:
+        got = [m.data for _, m in probe.data.get(topic, [])]
+        if not got:
+            continue
+        file_vals = [m.data for _, m in rec[topic]]
+        starts = [i for i, v in enumerate(file_vals) if v == got[0]]
+        assert any(file_vals[i:i + len(got)] == got for i in starts), \
+            f"{topic}: {len(got)} received messages are not a contiguous run of the {len(file_vals)} recorded"
+    js = {ns: m for ns, m in rec["/joint_states"]}
+    got = probe.data["/joint_states"]
+    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in got]
+    for ns, (_, m) in zip(stamps, got, strict=True):
+        r = js[ns]   # log_time == header.stamp (sim time)
+        assert list(r.velocity) == list(m.velocity) and list(r.effort) == list(m.effort)
+    in_window = [ns for ns in js if stamps[0] <= ns <= stamps[-1]]
+    assert len(in_window) == len(got), "recorded /joint_states count differs from what was received"
+    clk = [ns for ns, _ in rec["/clock"]]
+    assert clk == sorted(clk) and set(clk) == set(js)
+    if "/clock" in probe.data:
+        got_clk = [m.clock.sec * 1_000_000_000 + m.clock.nanosec for _, m in probe.data["/clock"]]
+        assert got_clk == [ns for ns in clk if got_clk[0] <= ns <= got_clk[-1]]
+    return rec
+
+
+# ------------------------------------------------------------------------------------------------
+def test_stick_slip_at_paper_operating_point(start_exe, make_probe):
+    """Default parameters (120 RPM, 245 kN, hysteretic beta1 = 0.14): stick-slip like the core."""
+    probe = make_probe("/joint_states", "/stick_slip_severity")
+    proc = start_exe("sim", "--ros-args", "-p", "real_time_factor:=20.0", "-p", "ss_window_s:=20.0")
+    assert wait_for(lambda: probe.sim_time() >= 0.0, 60.0), f"no data:\n{Path(proc.log_path).read_text()}"
+    t0 = probe.sim_time()
+    assert wait_for(lambda: probe.sim_time() >= t0 + 60.0, 30.0), "too slow"
+    t, vel, eff, _ = probe.joints()
+    assert np.allclose(np.diff(t), 0.01), "probe lost messages"
+    ref = core_trace(t[-1] + 1.0, record_every=20)
+    idx = np.round(t / 0.01).astype(int) - 1
+    keep = idx < ref.time_s.shape[0]
+    # the node steps the same kernel from the same initial condition: identical trajectory
+    np.testing.assert_allclose(vel[keep, 1], ref.bit_speed_rad_s[idx[keep], 0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(eff[keep, 1], ref.bit_torque_nm[idx[keep], 0], rtol=0, atol=1e-6)
+    f_node = stick_slip_frequency(t, vel[:, 1], OMEGA_PAPER)
+    f_core = stick_slip_frequency(ref.time_s[:, 0], ref.bit_speed_rad_s[:, 0], OMEGA_PAPER)
+    assert 0.10 < f_core < 0.13 and f_node == pytest.approx(f_core, rel=0.03)
+    ss = [m.data for _, m in probe.data["/stick_slip_severity"]]
+    assert ss[-1] > 1.0
+    # mean surface torque == mean bit torque over whole stick-slip cycles (no mean twist change)
+    on = stick_onsets(vel[:, 1], OMEGA_PAPER)
+    sl = slice(on[0], on[-1])
+    assert eff[sl, 0].mean() == pytest.approx(eff[sl, 1].mean(), rel=0.02)
+    assert wait_for(lambda: probe.diag and probe.diag[-1]["stick_slip_state"] == "stick_slip", 5.0)
+    d = probe.diag[-1]
+    assert d["numerical_health"] == "OK" and int(d["stick_events"]) >= 3
+    assert float(d["stick_slip_frequency_hz"]) == pytest.approx(f_core, rel=0.05)
+    assert proc.poll() is None
+
+
+def test_stable_setpoints_bad_inputs_and_sigint_recording(start_exe, make_probe, tmp_path):
+    """160 RPM / 30 kN: bit speed settles at the surface speed, SS < 0.5, torques balance; bad
+    setpoints are rejected and counted while the rig keeps the last good ones; SIGINT finishes the
+    MCAP file, which holds what the probe received."""
+    probe = make_probe(*F64_TOPICS, "/joint_states", "/clock")
+    omega = rpm_to_rad_s(160.0)
+    probe.setpoints(omega, 30e3)                    # latched: the sim takes them when it connects
+    bag = tmp_path / "session.mcap"
+    proc = start_exe("sim", "--ros-args", "-p", "real_time_factor:=20.0", "-p", "ss_window_s:=5.0",
+                     "-p", "publish_rate_hz:=20.0", "-p", f"record:={bag}")
+    assert wait_for(lambda: probe.sim_time() >= 140.0, 60.0), Path(proc.log_path).read_text()
+    t, vel, eff, _ = probe.joints()
+    last = t > t[-1] - 5.0
+    assert vel[last, 1].mean() == pytest.approx(omega, rel=0.01)   # bit turns with the surface
+    assert np.all(np.abs(vel[last, 1] - omega) < 0.05 * omega)     # residual oscillation decaying
+    assert np.abs(vel[last, 0] - omega).max() < 1e-6                # top drive at its setpoint
+    assert probe.data["/stick_slip_severity"][-1][1].data < 0.1     # stable: SS < 0.5
+    steady = t > t[-1] - 15.0                                       # ~2 periods of the residual
+    assert eff[steady, 0].mean() == pytest.approx(eff[steady, 1].mean(), rel=0.02)
+
+    for speed, wob in ((math.nan, None), (None, -1.0), (math.inf, None), (None, 1e9), (1e3, None)):
+        probe.setpoints(speed, wob)
+        time.sleep(0.15)
+    assert wait_for(lambda: probe.diag and probe.diag[-1]["rejected_inputs"] == "5", 5.0), probe.diag[-1:]
+    d = probe.diag[-1]
+    assert d["rejected_speed_setpoints"] == "3" and d["rejected_wob_setpoints"] == "2"
+    assert float(d["speed_setpoint_rad_s"]) == pytest.approx(omega, rel=1e-5)
+    assert float(d["wob_setpoint_n"]) == pytest.approx(30e3)
+    assert any(x["level"] == 1 for x in probe.diag)                 # WARN on rejection
+    t_bad = probe.sim_time()
+    assert wait_for(lambda: probe.sim_time() > t_bad + 10.0, 10.0)  # still stepping
+    t, vel, _, _ = probe.joints()
+    assert abs(vel[-1, 1] - omega) < 0.01 * omega and np.all(np.isfinite(vel))
+    assert proc.poll() is None
+
+    assert stop_and_wait(proc, signal.SIGINT) == 0
+    time.sleep(0.3)                                                 # let in-flight messages land
+    rec = assert_recording_matches(bag, probe)
+    sp = [m.data for _, m in rec["/top_drive/speed_setpoint"]]
+    wb = [m.data for _, m in rec["/wob_setpoint"]]
+    assert sp[0] == omega and math.isnan(sp[1]) and sp[2] == math.inf and sp[3] == 1e3
+    assert wb == [30e3, -1.0, 1e9]
+
+
+def test_real_time_2khz_smooth_torque_and_sigterm(start_exe, make_probe, tmp_path):
+    """publish_rate_hz 2000 at real time: RTF ~ 1, every step published, bit torque without the
+    explicit scheme's step-rate chatter; SIGTERM finishes the recording."""
+    probe = make_probe("/joint_states", "/clock")
+    bag = tmp_path / "rt.mcap"
+    proc = start_exe("sim", "--ros-args", "-p", "publish_rate_hz:=2000.0", "-p", f"record:={bag}",
+                     "-p", "diagnostics_period_s:=0.5")
+    assert wait_for(lambda: probe.n("/joint_states") > 0, 60.0), Path(proc.log_path).read_text()
+    t_start = probe.sim_time()
+    assert wait_for(lambda: probe.sim_time() >= t_start + 3.0, 10.0)
+    t, _, eff, recv = probe.joints()
+    assert stop_and_wait(proc, signal.SIGTERM) == 0
+
+    # RTF from the receiver's clock (sim time advanced / wall time), and from diagnostics
+    sel = t >= t_start + 0.5
+    rtf_rx = (t[sel][-1] - t[sel][0]) / (recv[sel][-1] - recv[sel][0])
+    assert rtf_rx == pytest.approx(1.0, abs=0.02)
+    rtf_diag = [float(d["real_time_factor_achieved"]) for d in probe.diag[1:]]
+    assert rtf_diag and np.median(rtf_diag) == pytest.approx(1.0, abs=0.01)
+    # every step published and received in order
+    steps = np.round(t / 5e-4).astype(int)
+    assert np.all(np.diff(steps) == 1), "missing or reordered /joint_states at 2 kHz"
+    # sample-by-sample: second difference of the published bit torque vs the paper's scheme
+    keep = t > 0.02
+    d2 = np.abs(np.diff(eff[keep, 1], 2))
+    paper = core_trace(t[-1], 1, scheme="paper")
+    tp = paper.time_s[:, 0]
+    d2_paper = np.abs(np.diff(paper.bit_torque_nm[(tp >= t[keep][0]) & (tp <= t[keep][-1]), 0], 2))
+    assert np.percentile(d2_paper, 99) > 5e3            # the explicit scheme chatters (kN m per step)
+    assert np.percentile(d2, 99) < 1e-3 * np.percentile(d2_paper, 99)
+    assert d2.max() < 0.05 * d2_paper.max()
+    assert_recording_matches(bag, probe)
