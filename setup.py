@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 
 package_name = "drillsim_ros"
 # one table of executables (drillsim_ros/__main__.py) drives console_scripts
-executables = ["sim", "replay", "sweep", "stability_map", "diagnose", "reproduce"]
+executables = ["sim", "replay", "sweep", "stability_map", "diagnose", "reproduce"]  # = EXECUTABLES
 
 setup(
     name=package_name,
@@ -39,6 +39,6 @@ setup(
     description="Real-time torsional drill-string simulator with hysteretic bit/rock law (ROS 2)",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [f"{exe} = drillsim_ros.entry:{exe}" for exe in executables],
+        "console_scripts": [f"{exe} = drillsim_ros.entry:main" for exe in executables],
     },
 )

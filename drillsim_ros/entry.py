@@ -1,33 +1,14 @@
-"""console_scripts targets: each executable is ``python -m drillsim_ros <exe>`` under another name."""
+"""console_scripts target: ``<exe>`` (as ``ros2 run drillsim_ros <exe>`` starts it) is
+``python -m drillsim_ros <exe>``; the executable's name is taken from argv[0]."""
 
+import os
 import sys
 
-from .__main__ import main
+from .__main__ import main as dispatch
 
 
-def _run(name: str) -> None:
-    sys.exit(main([name, *sys.argv[1:]]))
-
-
-def sim() -> None:
-    _run("sim")
-
-
-def replay() -> None:
-    _run("replay")
-
-
-def sweep() -> None:
-    _run("sweep")
-
-
-def stability_map() -> None:
-    _run("stability_map")
-
-
-def diagnose() -> None:
-    _run("diagnose")
-
-
-def reproduce() -> None:
-    _run("reproduce")
+def main() -> None:
+    name = os.path.basename(sys.argv[0])
+    if name.endswith(".py"):
+        name = name[:-3]
+    sys.exit(dispatch([name, *sys.argv[1:]]))

@@ -126,7 +126,7 @@ def test_float64_fast_path_is_exact_cdr():
     for i, v in enumerate(vals):
         rec.write("/x", Float64(data=v), i)
     rec.close()
-    raw = [bytes(m.data) for _, _, m in make_reader(open(p, "rb")).iter_messages()]  # noqa: SIM115
+    raw = [bytes(m.data) for _, _, m in make_reader(open(p, "rb")).iter_messages()]
     assert raw == [serialize_message(Float64(data=v)) for v in vals]
     p.unlink()
 
@@ -141,7 +141,8 @@ def test_file_layout_is_rosbag2_mcap(recorded: Path):
         assert s.statistics.message_count == 3 * 3000 + 3
         assert s.statistics.chunk_count > 1
         by_topic = {c.topic: c for c in s.channels.values()}
-        for topic, typ in [("/bit/speed", "std_msgs/msg/Float64"), ("/joint_states", "sensor_msgs/msg/JointState"),
+        for topic, typ in [("/bit/speed", "std_msgs/msg/Float64"),
+                           ("/joint_states", "sensor_msgs/msg/JointState"),
                            ("/clock", "rosgraph_msgs/msg/Clock")]:
             ch = by_topic[topic]
             sc = s.schemas[ch.schema_id]
@@ -187,7 +188,8 @@ def test_mcap_ros2_decoder_reads_values(recorded: Path):
     ref = _js(1234)
     assert list(js.name) == ref.name and list(js.position) == list(ref.position)
     assert list(js.effort) == list(ref.effort) and js.header.stamp.nanosec == ref.header.stamp.nanosec
-    assert [(t - p, d.data) for t, p, d in seen["/wob_setpoint"]] == [(1000, 2.45e5 + i) for i in (0, 1000, 2000)]
+    assert [(t - p, d.data) for t, p, d in seen["/wob_setpoint"]] == [
+        (1000, 2.45e5 + i) for i in (0, 1000, 2000)]
     assert all(d.clock.sec * 10**9 + d.clock.nanosec == t for t, _, d in seen["/clock"])
 
 

@@ -124,6 +124,8 @@ def test_replay_reproduces_stream(recording: Path, listener: Listener, start_exe
     slope, icpt = np.polyfit(rec_s, wall, 1)
     assert abs(slope * rate - 1.0) < 0.02, slope
     resid = wall - (slope * rec_s + icpt)
+    p50, p95 = np.percentile(np.abs(resid), [50, 95]) * 1e3
+    print(f"rate {rate}: slope*rate-1 = {slope * rate - 1:+.2e}, |jitter| p50 {p50:.3f} ms p95 {p95:.3f} ms")
     assert np.percentile(np.abs(resid), 95) < 0.015, np.percentile(np.abs(resid), 95)
     assert wall[-1] - wall[0] == pytest.approx(rec_s[-1] / rate, abs=0.05)
     # /clock from log times (not the bogus recorded /clock): one per distinct log time, monotonic

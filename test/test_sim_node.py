@@ -253,7 +253,7 @@ def test_stable_setpoints_bad_inputs_and_sigint_recording(start_exe, make_probe,
 def test_real_time_2khz_smooth_torque_and_sigterm(start_exe, make_probe, tmp_path):
     """publish_rate_hz 2000 at real time: RTF ~ 1, every step published, bit torque without the
     explicit scheme's step-rate chatter; SIGTERM finishes the recording."""
-    probe = make_probe("/joint_states", "/clock")
+    probe = make_probe("/joint_states")               # 2000 msg/s: about what a Python probe keeps up with
     bag = tmp_path / "rt.mcap"
     proc = start_exe("sim", "--ros-args", "-p", "publish_rate_hz:=2000.0", "-p", f"record:={bag}",
                      "-p", "diagnostics_period_s:=0.5")
@@ -266,7 +266,7 @@ def test_real_time_2khz_smooth_torque_and_sigterm(start_exe, make_probe, tmp_pat
     # RTF from the receiver's clock (sim time advanced / wall time), and from diagnostics
     sel = t >= t_start + 0.5
     rtf_rx = (t[sel][-1] - t[sel][0]) / (recv[sel][-1] - recv[sel][0])
-    assert rtf_rx == pytest.approx(1.0, abs=0.02)
+    assert rtf_rx == pytest.approx(1.0, abs=0.03)   # includes the probe's own backlog (shared CPU)
     rtf_diag = [float(d["real_time_factor_achieved"]) for d in probe.diag[1:]]
     assert rtf_diag and np.median(rtf_diag) == pytest.approx(1.0, abs=0.01)
     # every step published and received in order

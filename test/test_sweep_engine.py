@@ -123,18 +123,14 @@ def test_executors_bit_identical():
 
 
 def test_cancel_stops_a_running_sweep():
-    spec = SweepSpec(model="reversible", sim_time_s=600.0, settle_time_s=500.0)
+    spec = SweepSpec(model="reversible", sim_time_s=3600.0, settle_time_s=3000.0)
     ev = threading.Event()
     seen = []
-
-    def progress(done, total):
-        seen.append(done)
-
-    threading.Timer(0.5, ev.set).start()
+    threading.Timer(0.3, ev.set).start()
     with pytest.raises(SweepCancelled):
-        run_map(spec, np.array([60.0, 120.0]), np.array([100.0, 200.0]), executor="threads",
-                cancel=ev, progress=progress)
-    assert seen == [0]
+        run_map(spec, np.full(4, 120.0), np.linspace(50, 250, 4), executor="threads", workers=2,
+                chunk_size=8, cancel=ev, progress=lambda d, n: seen.append(d))
+    assert seen == [0]  # nothing finished: 16 points x 3600 s take far longer than 0.3 s
 
 
 def test_memory_flat_in_sim_time():

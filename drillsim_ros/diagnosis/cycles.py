@@ -35,7 +35,8 @@ class Segmentation:
     threshold; fit: slip samples away from transitions (used to fit and score);
     omega_ref_rad_s: reference speed (mean surface speed, or mean bit speed when unknown);
     window: estimated centred-smoothing window [samples]; guard: excluded samples each side of a
-    transition; accel_rad_s2: bit acceleration estimated from the measured speed.
+    transition; accel_rad_s2: bit acceleration estimated from the measured speed;
+    accel_noise_rad_s2: its noise (spread in stick phases), samples with |a| below twice it are not fitted.
     """
 
     onsets: np.ndarray
@@ -47,6 +48,7 @@ class Segmentation:
     window_evidence: float
     guard: int
     accel_rad_s2: np.ndarray
+    accel_noise_rad_s2: float = 0.0
 
     @property
     def n_cycles(self) -> int:
@@ -149,8 +151,19 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
     for s, e in zip(starts, ends):
         fit[s:min(e, s + guard)] = False
         fit[max(s, e - guard):e] = False
+    # acceleration resolution: in stick interiors the true acceleration is 0, so the spread of the
+    # estimate there is its noise; where |a| < 2 sigma_a the sign of the acceleration is not resolved
+    # and no acceleration-dependent law (Eq. 13) can be tested, so those samples are left out
+    accel = acceleration(w, rec.dt_s)
+    st_int = stick & smooth_parts
+    if st_int.sum() >= 20:
+        a0 = accel[st_int]
+        sigma_a = float(1.4826 * np.median(np.abs(a0 - np.median(a0))))
+    else:
+        sigma_a = 0.0
+    fit &= np.abs(accel) > 2.0 * sigma_a
     if not fit.any():
         raise DiagnosisInputError(f"{rec.source}: no slip samples left after excluding the stick/slip "
                                   f"transitions ({guard} samples each side)")
     return Segmentation(on, cycle, slip, fit, float(omega_ref_rad_s), int(window), float(evidence),
-                        int(guard), acceleration(w, rec.dt_s))
+                        int(guard), accel, sigma_a)

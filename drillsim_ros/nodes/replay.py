@@ -168,9 +168,13 @@ class Player:
                 elif t > last_t and (min_dt == 0 or t - last_t < min_dt):
                     min_dt = t - last_t
                 due = wall0 + (t - first_t) / 1e9 / rate
-                delay = due - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                while not self.stop:  # sleep in slices so SIGINT/SIGTERM act promptly in long gaps
+                    delay = due - time.monotonic()
+                    if delay <= 0:
+                        break
+                    time.sleep(min(delay, 0.1))
+                if self.stop:
+                    break
                 if self.clock_pub is not None:
                     ct = t + offset
                     if last_clock is None or (ct > last_clock and ct - last_clock >= clock_period):
@@ -223,8 +227,9 @@ def main(argv: list[str] | None = None) -> int:
         log = node.get_logger()
         if args.wait_for_subscribers and not player.wait_for_subscribers(args.wait_timeout):
             log.warning("not every topic has a subscriber; playing anyway")
-        if args.delay:
-            time.sleep(args.delay)
+        end = time.monotonic() + args.delay
+        while not player.stop and time.monotonic() < end:
+            time.sleep(min(0.1, end - time.monotonic()))
         log.info(f"playing {args.file}: {len(player.publishers)} topics at rate {args.rate}"
                  + (" (loop)" if args.loop else ""))
         t0 = time.monotonic()
