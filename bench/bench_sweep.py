@@ -55,7 +55,12 @@ def load() -> str:
 
 # -- numpy baseline --------------------------------------------------------------------------------
 class NumpyBatched:
-    """Implicit-bit step of kernel.py over P points with numpy arrays (P,) and (P, m)."""
+    """Implicit-bit step of kernel.py over P points with numpy arrays (P,) and (P, m).
+
+    Transcribes the kernel's SCHEME_IMPLICIT_BIT: elastic update, linearised first guess,
+    safeguarded Newton (rtsafe) on F(w) = w + c T(w, (w - w_prev)/dt) - w*, correction. Points
+    converge at different iterations: each numpy pass works on all arrays, masked with np.where.
+    """
 
     def __init__(self, sim: Simulator) -> None:
         rom, p = sim.rom, sim.law.packed()
@@ -73,73 +78,80 @@ class NumpyBatched:
         self.om, self.om_set, self.wob = (s[:, kernel.S_OMEGA_TOP].copy(), s[:, kernel.S_OMEGA_SET].copy(),
                                           s[:, kernel.S_WOB].copy())
         self.w, self.torque = s[:, kernel.S_BIT_SPEED].copy(), s[:, kernel.S_BIT_TORQUE].copy()
+        self.acc = s[:, kernel.S_BIT_ACCEL].copy()
         n = self.w.size
+        idw, ida = getattr(kernel, "S_BIT_DTDW", None), getattr(kernel, "S_BIT_DTDA", None)
+        self.t_w = s[:, idw].copy() if idw is not None else np.zeros(n)
+        self.t_a = s[:, ida].copy() if ida is not None else np.zeros(n)
         self.wmin, self.wmax = np.full(n, np.inf), np.full(n, -np.inf)
         self.ok = np.ones(n, dtype=bool)
-        self.newton_iterations = 0   # total over points and steps (kernel algorithm, same start)
+        self.newton_iterations = 0   # total over points and steps
         self.newton_sweeps = 0       # numpy passes (max over points, per step)
 
-    def law_with_slope(self, w, a):
-        p, inv_dt = self.p, 1.0 / self.dt
+    def law(self, w, a):
+        """(T, dT/dw, dT/da) of Eq. 12 + 13, as kernel._law_with_slope."""
+        p = self.p
         x = p[kernel.LAW_SPEED_SCALE] * w
         y = np.abs(x)
         s = np.sign(x)
         pos = y > 0.0
-        ly = np.log(np.where(pos, y, 1.0))
+        ysafe = np.where(pos, y, 1.0)
+        ly = np.log(ysafe)
         yb4 = np.exp(p[kernel.LAW_B4] * ly)
         b3yb5 = p[kernel.LAW_B3] * np.exp(p[kernel.LAW_B5] * ly)
         den = 1.0 + b3yb5
         frac = np.where(pos, p[kernel.LAW_B2] * yb4 / den, 0.0)
-        ysafe = np.where(pos, y, 1.0)
         dfrac = np.where(pos, frac * (p[kernel.LAW_B4] / ysafe - p[kernel.LAW_B5] * b3yb5 / (ysafe * den)),
                          0.0)
         k = self.wob / p[kernel.LAW_WOB_REF] * p[kernel.LAW_B0]
         th = np.tanh(p[kernel.LAW_B1] * x)
         ka = p[kernel.LAW_BETA2] * p[kernel.LAW_ACCEL_SCALE]
-        ta = np.tanh(ka * a)
+        ta = np.tanh(ka * a) if p[kernel.LAW_BETA1] != 0.0 else np.zeros_like(a)
         h = p[kernel.LAW_BETA1] * ta * s
         torque = k * (th + s * frac * (1.0 + h))
-        dtorque = k * p[kernel.LAW_SPEED_SCALE] * (p[kernel.LAW_B1] * (1.0 - th * th) + dfrac * (1.0 + h))
-        dtorque = dtorque + k * frac * p[kernel.LAW_BETA1] * ka * (1.0 - ta * ta) * inv_dt
-        return torque, dtorque
+        t_w = k * p[kernel.LAW_SPEED_SCALE] * (p[kernel.LAW_B1] * (1.0 - th * th) + dfrac * (1.0 + h))
+        t_a = k * frac * p[kernel.LAW_BETA1] * ka * (1.0 - ta * ta)
+        return torque, t_w, t_a
 
-    def solve(self, w_star, w_prev):
-        c, dt = self.c, self.dt
+    def solve(self, w_star, w_prev, guess):
+        c, inv_dt = self.c, 1.0 / self.dt
         tb = self.p[kernel.LAW_TMAX_PER_N] * self.wob
         lo, hi = w_star - c * tb, w_star + c * tb
-        w = np.minimum(np.maximum(w_star - c * self.torque, lo), hi)
-        tol = 1e-12 * (1.0 + np.abs(w_star))
+        w = np.minimum(np.maximum(guess, lo), hi)
+        dx_old = hi - lo
         active = self.ok.copy()
-        w_out, t_out = w.copy(), self.torque.copy()
+        out = [w.copy(), self.torque.copy(), self.t_w.copy(), self.t_a.copy()]
         for _ in range(80):
             if not active.any():
                 break
             self.newton_sweeps += 1
             self.newton_iterations += int(active.sum())
-            t, dtdw = self.law_with_slope(w, (w - w_prev) / dt)
+            t, t_w, t_a = self.law(w, (w - w_prev) * inv_dt)
             f = w + c * t - w_star
-            conv = active & (np.abs(f) <= tol)
-            w_out = np.where(conv, w, w_out)
-            t_out = np.where(conv, t, t_out)
-            active = active & ~conv
             hi = np.where(f > 0.0, w, hi)
             lo = np.where(f > 0.0, lo, w)
-            slope = 1.0 + c * dtdw
-            w_new = np.where(slope > 0.0, w - f / np.where(slope > 0.0, slope, 1.0), 0.5 * (lo + hi))
-            w_new = np.where((lo < w_new) & (w_new < hi), w_new, 0.5 * (lo + hi))
-            brk = active & (hi - lo <= 4e-16 * (1.0 + np.abs(w)))
-            if brk.any():
-                tb_, _ = self.law_with_slope(w_new, (w_new - w_prev) / dt)
-                w_out = np.where(brk, w_new, w_out)
-                t_out = np.where(brk, tb_, t_out)
-                active = active & ~brk
+            slope = 1.0 + c * (t_w + t_a * inv_dt)
+            step = np.where(slope > 0.0, f / np.where(slope > 0.0, slope, 1.0), 2.0 * dx_old)
+            w_new = w - step
+            bis = ~((lo < w_new) & (w_new < hi)) | (np.abs(step) > 0.5 * dx_old)
+            mid = 0.5 * (lo + hi)
+            step = np.where(bis, w - mid, step)
+            w_new = np.where(bis, mid, w_new)
+            dx_old = np.abs(step)
+            done = active & ((f == 0.0) | (dx_old <= 1e-9 * (1.0 + np.abs(w))))
+            for k, val in enumerate((w, t, t_w, t_a)):
+                out[k] = np.where(done, val, out[k])
+            active = active & ~done
             w = np.where(active, w_new, w)
-        if active.any():  # not converged: the kernel flags STATUS_NO_ROOT and freezes the point
-            self.ok &= ~active
-        return w_out, t_out
+        if active.any():  # the kernel's last evaluation; no root if the bracket is still wide
+            t, t_w, t_a = self.law(w, (w - w_prev) * inv_dt)
+            for k, val in enumerate((w, t, t_w, t_a)):
+                out[k] = np.where(active, val, out[k])
+            self.ok &= ~(active & (hi - lo >= 1e-9))
+        return out
 
     def advance(self, steps: int) -> None:
-        dt = self.dt
+        dt, c = self.dt, self.c
         for _ in range(steps):
             om_dot = np.clip((self.om_set - self.om) / max(self.tau, dt), -self.amax, self.amax)
             om_new = self.om + dt * om_dot
@@ -147,15 +159,21 @@ class NumpyBatched:
             w_star = om_new.copy()
             for j in range(self.phib.size):  # the kernel's summation order (not BLAS's)
                 w_star += self.phib[j] * v[:, j]
-            w_new, torque = self.solve(w_star, self.w)
+            lin = self.t_w + self.t_a / dt  # linearised first guess
+            den = 1.0 + c * lin
+            guess = np.where(den > 0.5, (w_star - c * (self.torque - self.t_a * self.acc) + c * lin * self.w)
+                             / np.where(den > 0.5, den, 1.0), w_star - c * self.torque)
+            w_new, torque, t_w, t_a = self.solve(w_star, self.w, guess)
             v = v - self.dphib_inv * torque[:, None]
             q = self.q + dt * v
-            keep = self.ok[:, None]
+            ok, keep = self.ok, self.ok[:, None]
             self.v, self.q = np.where(keep, v, self.v), np.where(keep, q, self.q)
-            self.w, self.torque = np.where(self.ok, w_new, self.w), np.where(self.ok, torque, self.torque)
-            self.om = np.where(self.ok, om_new, self.om)
-            self.wmin = np.where(self.ok, np.minimum(self.wmin, self.w), self.wmin)
-            self.wmax = np.where(self.ok, np.maximum(self.wmax, self.w), self.wmax)
+            self.acc = np.where(ok, (w_new - self.w) / dt, self.acc)
+            self.w, self.torque = np.where(ok, w_new, self.w), np.where(ok, torque, self.torque)
+            self.t_w, self.t_a = np.where(ok, t_w, self.t_w), np.where(ok, t_a, self.t_a)
+            self.om = np.where(ok, om_new, self.om)
+            self.wmin = np.where(ok, np.minimum(self.wmin, self.w), self.wmin)
+            self.wmax = np.where(ok, np.maximum(self.wmax, self.w), self.wmax)
 
 
 def paper_points(model_beta1: float = 0.14):
@@ -186,12 +204,12 @@ def check_equal(spec: SweepSpec, steps: int) -> None:
     ss_k = sim.severity()[both]
     ss_n = ((base.wmax - base.wmin) / (2 * np.abs(base.om_set)))[both]
     dss = np.max(np.abs(ss_k - ss_n))
-    # Same numbers up to the kernel's own Newton tolerance (|F| <= 1e-12 (1 + |w*|), i.e. ~1e-11 rad/s
-    # per step) and libm-vs-numpy ulps in exp/log/tanh, which the stiff stick phase carries along.
-    ok = dw < 1e-8 and dt_ < 1e-2 and dss < 1e-8
+    # Same numbers up to the kernel's own Newton tolerance (correction <= 1e-9 (1 + |w|) rad/s per
+    # step) and libm-vs-numpy ulps in exp/log/tanh, which the stiff stick phase carries along.
+    ok = dw < 1e-7 and dt_ < 1.0 and dss < 1e-7
     print(f"  equality after {steps} steps ({steps * spec.dt_s:g} s), {both.sum()}/{rpm.size} points ok in "
           f"both: max|dw| {dw:.1e} rad/s, max|dq| {dq:.1e}, max|dT| {dt_:.1e} N m, max|dSS| {dss:.1e} "
-          f"(limits 1e-8 rad/s, 1e-2 N m, 1e-8) -> {'SAME' if ok else 'DIFFERENT'}")
+          f"(limits 1e-7 rad/s, 1 N m, 1e-7) -> {'SAME' if ok else 'DIFFERENT'}")
     if (sim.ok != base.ok).any():
         print(f"  note: status differs at {np.sum(sim.ok != base.ok)} points (kernel {np.sum(~sim.ok)} "
               f"failed, numpy {np.sum(~base.ok)} not converged)")
@@ -213,9 +231,10 @@ def speed(spec: SweepSpec, numpy_steps: int, kernel_seconds: float) -> tuple[flo
     sim.advance(numpy_steps)
     t_k_same = (time.perf_counter() - t0) / (numpy_steps * P)
     k_steps = round(kernel_seconds / spec.dt_s)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     sim.advance(k_steps)
     t_k = (time.perf_counter() - t0) / (k_steps * P)
+    c_k = (time.thread_time() - c0) / (k_steps * P)
     its = base.newton_iterations / max(1, int(base.ok.sum()) * numpy_steps)
     print(f"  numpy baseline, 1 core : {t_np * 1e9:8.1f} ns/point-step  ({numpy_steps} steps x {P} points "
           f"from reset; {its:.2f} Newton iterations/point-step, "
@@ -223,7 +242,7 @@ def speed(spec: SweepSpec, numpy_steps: int, kernel_seconds: float) -> tuple[flo
     print(f"  kernel serial, 1 core  : {t_k_same * 1e9:8.1f} ns/point-step  (same points, same steps) -> "
           f"{t_np / t_k_same:.1f}x numpy")
     print(f"  kernel serial, 1 core  : {t_k * 1e9:8.1f} ns/point-step  "
-          f"(next {kernel_seconds:g} s of the runs)")
+          f"(next {kernel_seconds:g} s of the runs; thread CPU time {c_k * 1e9:.1f} ns/point-step)")
     print(f"  kernel failed points after {numpy_steps + k_steps} steps: {int(np.sum(~sim.ok))} "
           f"(status {np.bincount(sim.status, minlength=4).tolist()})")
     return t_np, t_k
@@ -289,6 +308,86 @@ def full_maps(out: Path | None) -> float:
     return total
 
 
+def sim_beside_sweep(publish_rate_hz: float, quiet_s: float = 10.0) -> None:
+    """Start ``python -m drillsim_ros sim`` and read its diagnostics (achieved RTF, overruns,
+    catch-up drops, lag) for ``quiet_s`` alone and then during a full paper map on both cores."""
+    import subprocess
+    import sys
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if "ROS_DOMAIN_ID" not in os.environ:
+        raise SystemExit("--with-sim: export ROS_DOMAIN_ID (your own) first")
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+
+    proc = subprocess.Popen([sys.executable, "-m", "drillsim_ros", "sim", "--ros-args", "-p",
+                             f"publish_rate_hz:={publish_rate_hz}"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    rclpy.init()
+    node = rclpy.create_node("bench_sweep_rt_probe")
+    rows: list[tuple[float, dict]] = []
+
+    def on_diag(msg):
+        for st in msg.status:
+            vals = {kv.key: kv.value for kv in st.values}
+            if "real_time_factor_achieved" in vals:
+                rows.append((time.monotonic(), vals))
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+
+    def cpu_s() -> float:
+        with open(f"/proc/{proc.pid}/stat") as fh:
+            f = fh.read().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+    def summarize(label: str, t0: float, t1: float, c0: float, c1: float) -> None:
+        sel = [v for t, v in rows if t0 <= t <= t1]
+        if not sel:
+            print(f"  {label}: no diagnostics received")
+            return
+        rtf = np.array([float(v["real_time_factor_achieved"]) for v in sel])
+        print(f"  {label}: {len(sel)} diagnostics, achieved RTF min {rtf.min():.5f} mean {rtf.mean():.5f}; "
+              f"overruns {int(sel[-1]['overruns']) - int(sel[0]['overruns'])}, catch-up drops "
+              f"{int(sel[-1]['catchup_drops']) - int(sel[0]['catchup_drops'])}, lag {sel[-1]['lag_s']} s; "
+              f"sim CPU {100 * (c1 - c0) / (t1 - t0):.1f} % of a core; {load()}")
+
+    try:
+        end = time.monotonic() + 30.0
+        while not rows and time.monotonic() < end:
+            time.sleep(0.2)
+        if not rows:
+            print("  sim node did not report diagnostics; not measured")
+            return
+        time.sleep(2.0)
+        t0, c0 = time.monotonic(), cpu_s()
+        time.sleep(quiet_s)
+        t1, c1 = time.monotonic(), cpu_s()
+        summarize(f"sim {publish_rate_hz:g} Hz alone        ", t0, t1, c0, c1)
+        rpm, wob, _, _ = paper_points()
+        spec = SweepSpec(model="hysteretic", beta1=0.14, sim_time_s=150.0, settle_time_s=100.0)
+        t0, c0 = time.monotonic(), cpu_s()
+        m = run_map(spec, rpm, wob)
+        t1, c1 = time.monotonic(), cpu_s()
+        summarize(f"sim {publish_rate_hz:g} Hz beside sweep ", t0 + 2.0, t1, c0, c1)
+        print(f"  (sweep meanwhile: paper map hysteretic 0.14 in {m.wall_s:.1f} s, "
+              f"{m.executor} x{m.workers})")
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        ex.shutdown()
+        th.join(5.0)
+        node.destroy_node()
+        rclpy.shutdown()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--numpy-steps", type=int, default=2000, help="steps timed for the numpy baseline")
@@ -296,9 +395,17 @@ def main() -> None:
                     help="extra simulated s timed for the kernel")
     ap.add_argument("--no-maps", action="store_true", help="skip the paper's three full maps")
     ap.add_argument("--out", type=Path, default=None, help="write the three maps' files under DIR/<model>")
+    ap.add_argument("--with-sim", type=float, default=None, metavar="HZ",
+                    help="also measure a sim node (publish_rate_hz HZ) beside a full map "
+                         "(needs ROS_DOMAIN_ID)")
+    ap.add_argument("--only-sim", action="store_true", help="with --with-sim: skip sections 1-5")
     args = ap.parse_args()
     spec = SweepSpec(model="hysteretic", beta1=0.14)
     print(f"machine: {machine()}")
+    if args.only_sim and args.with_sim:
+        print("6. sim node beside a sweep")
+        sim_beside_sweep(args.with_sim)
+        return
     print(f"start: {load()} (the machine may be shared: compare load with 2 cores)")
     print("1. numpy baseline vs kernel: same numbers on a short run")
     check_equal(spec, 2000)
@@ -311,6 +418,9 @@ def main() -> None:
     if not args.no_maps:
         print("5. the paper's three full maps: 23 RPM x 25 WOB, 150 s each (settle 100 s)")
         full_maps(args.out)
+    if args.with_sim:
+        print("6. sim node beside a sweep")
+        sim_beside_sweep(args.with_sim)
     print(f"end: {load()}")
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 from conftest import exe_env, wait_for
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
@@ -49,6 +50,7 @@ def _record_synthetic(path: Path, n: int = 3000, flush_interval_s: float = 1.0) 
     rec.add_topic("/joint_states", "sensor_msgs/msg/JointState", STATE)
     rec.add_topic("/wob_setpoint", "std_msgs/msg/Float64", LATCHED)
     rec.add_topic("/clock", "rosgraph_msgs/msg/Clock", QoSProfile(depth=10))
+    rec.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", QoSProfile(depth=10))
     for i in range(n):
         t = T0_NS + i * DT_NS
         rec.write("/bit/speed", Float64(data=0.5 * i - 100.0), t)
@@ -58,6 +60,11 @@ def _record_synthetic(path: Path, n: int = 3000, flush_interval_s: float = 1.0) 
         rec.write("/clock", c, t)
         if i % 1000 == 0:
             rec.write("/wob_setpoint", Float64(data=2.45e5 + i), t, publish_time_ns=t - 1000)
+            d = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.WARN, name="drillsim",
+                                                         message=f"step {i}",
+                                                         values=[KeyValue(key="rtf", value="1.0")])])
+            d.header.stamp.sec, d.header.stamp.nanosec = divmod(t, 1_000_000_000)
+            rec.write("/diagnostics", d, t)
     rec.close()
     return rec
 
@@ -118,7 +125,7 @@ def test_qos_yaml_layout_and_round_trip():
     assert qos_from_yaml("") == [] and qos_from_yaml(": bad: [") == []
 
 
-def test_float64_fast_path_is_exact_cdr():
+def test_fast_paths_are_exact_cdr():
     p = Path(os.environ.get("TMPDIR", "/tmp")) / f"fast_{os.getpid()}.mcap"
     vals = [0.0, -0.0, 1.5, -1e300, 5e-324, math.inf, -math.inf, math.nan, 123.456]
     rec = McapRecorder(p)
@@ -129,6 +136,18 @@ def test_float64_fast_path_is_exact_cdr():
     raw = [bytes(m.data) for _, _, m in make_reader(open(p, "rb")).iter_messages()]
     assert raw == [serialize_message(Float64(data=v)) for v in vals]
     p.unlink()
+    rec = McapRecorder(p)
+    rec.add_topic("/clock", "rosgraph_msgs/msg/Clock", STATE)
+    clocks = []
+    for sec, nsec in [(0, 0), (1, 999_999_999), (-5, 3), (2**31 - 1, 2**32 - 1)]:
+        c = Clock()
+        c.clock.sec, c.clock.nanosec = sec, nsec
+        clocks.append(c)
+        rec.write("/clock", c, 1)
+    rec.close()
+    raw = [bytes(m.data) for _, _, m in make_reader(open(p, "rb")).iter_messages()]
+    assert raw == [serialize_message(c) for c in clocks]
+    p.unlink()
 
 
 # ------------------------------------------------------------------ file layout + both readers
@@ -138,7 +157,7 @@ def test_file_layout_is_rosbag2_mcap(recorded: Path):
         r = make_reader(fh)
         assert r.get_header().profile == "ros2"
         s = r.get_summary()
-        assert s.statistics.message_count == 3 * 3000 + 3
+        assert s.statistics.message_count == 3 * 3000 + 3 + 3
         assert s.statistics.chunk_count > 1
         by_topic = {c.topic: c for c in s.channels.values()}
         for topic, typ in [("/bit/speed", "std_msgs/msg/Float64"),
@@ -155,7 +174,7 @@ def test_file_layout_is_rosbag2_mcap(recorded: Path):
         (meta,) = [m for m in r.iter_metadata() if m.name == "rosbag2"]
         bag = yaml.safe_load(meta.metadata["serialized_metadata"])
     assert bag["version"] == 9 and bag["storage_identifier"] == "mcap" and bag["ros_distro"] == "jazzy"
-    assert bag["message_count"] == 9003
+    assert bag["message_count"] == 9006
     assert bag["starting_time"]["nanoseconds_since_epoch"] == T0_NS
     assert bag["duration"]["nanoseconds"] == 2999 * DT_NS
     topics = {t["topic_metadata"]["name"]: t for t in bag["topics_with_message_count"]}
@@ -181,7 +200,9 @@ def test_mcap_ros2_decoder_reads_values(recorded: Path):
                 log_time_order=True):
             seen.setdefault(ch.topic, []).append((m.log_time, m.publish_time, dec))
     assert {k: len(v) for k, v in seen.items()} == {"/bit/speed": 3000, "/joint_states": 3000,
-                                                    "/wob_setpoint": 3, "/clock": 3000}
+                                                    "/wob_setpoint": 3, "/clock": 3000, "/diagnostics": 3}
+    st = seen["/diagnostics"][2][2].status[0]
+    assert (st.level, st.message, st.values[0].key, st.values[0].value) == (1, "step 2000", "rtf", "1.0")
     assert [d.data for _, _, d in seen["/bit/speed"]] == [0.5 * i - 100.0 for i in range(3000)]
     assert [t for t, _, _ in seen["/bit/speed"]] == [T0_NS + i * DT_NS for i in range(3000)]
     js = seen["/joint_states"][1234][2]
@@ -196,9 +217,10 @@ def test_mcap_ros2_decoder_reads_values(recorded: Path):
 def test_rosbags_reads_bare_mcap(recorded: Path):
     from rosbags.highlevel import AnyReader
     with AnyReader([recorded]) as reader:
-        assert reader.message_count == 9003
+        assert reader.message_count == 9006
         counts = {c.topic: c.msgcount for c in reader.connections}
-        assert counts == {"/bit/speed": 3000, "/joint_states": 3000, "/wob_setpoint": 3, "/clock": 3000}
+        assert counts == {"/bit/speed": 3000, "/joint_states": 3000, "/wob_setpoint": 3, "/clock": 3000,
+                          "/diagnostics": 3}
         conn = next(c for c in reader.connections if c.topic == "/joint_states")
         (qos,) = conn.ext.offered_qos_profiles
         assert qos.depth == 50 and qos.reliability.name == "RELIABLE"
@@ -209,8 +231,11 @@ def test_rosbags_reads_bare_mcap(recorded: Path):
                 speeds.append((t, msg.data))
             elif c.topic == "/joint_states":
                 js_pos.append(list(msg.position))
+            elif c.topic == "/diagnostics":
+                diag = msg.status[0]
     assert speeds == [(T0_NS + i * DT_NS, 0.5 * i - 100.0) for i in range(3000)]
     assert js_pos[2999] == list(_js(2999).position)
+    assert (diag.level, diag.message, diag.values[0].value) == (1, "step 2000", "1.0")
 
 
 def test_read_messages_round_trip(recorded: Path):
@@ -252,6 +277,19 @@ def test_out_of_order_times_are_indexed_sorted(tmp_path: Path):
         rec.write("/a", Float64(data=float(t)), t)
     rec.close()
     assert [m.data for *_, m in read_messages(p)] == sorted(float(t) for t in times)
+    # overlapping chunks (a second stream written later with earlier times) are merged by log time
+    p2 = tmp_path / "overlap.mcap"
+    rec = McapRecorder(p2, chunk_size=2048)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    rec.add_topic("/b", "std_msgs/msg/Float64", STATE)
+    for topic, t0 in (("/a", 0), ("/b", 1)):
+        for i in range(1000):
+            rec.write(topic, Float64(data=float(2 * i + t0)), 2 * i + t0)
+    rec.close()
+    with open(p2, "rb") as fh:
+        assert len(make_reader(fh).get_summary().chunk_indexes) > 10
+    got = [(lt, m.data) for _, _, lt, m in read_messages(p2)]
+    assert got == [(t, float(t)) for t in range(2000)]
 
 
 def test_threads_write_concurrently(tmp_path: Path):
@@ -401,3 +439,57 @@ def test_write_is_cheap(tmp_path: Path):
     rec.close()
     assert per < 40e-6, f"{per * 1e6:.1f} µs per write"
     assert struct.calcsize("<BQHIQQ") == 31
+
+
+def test_io_failure_is_reported_not_raised_in_write(tmp_path: Path):
+    import errno
+
+    p = tmp_path / "full.mcap"
+    rec = McapRecorder(p, flush_interval_s=0.05)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    real = rec._fh
+
+    class Full:
+        def write(self, b):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+    rec._fh = Full()
+    for i in range(10):
+        rec.write("/a", Float64(data=float(i)), i)
+    assert wait_for(lambda: rec.error is not None, 2.0)
+    rec.write("/a", Float64(data=99.0), 99)  # no exception in the caller's thread
+    assert rec.stats.dropped >= 1
+    rec._fh = real
+    with pytest.raises(OSError, match="recover with"):
+        rec.close()
+    assert p.with_name(p.name + ".part").exists() and not p.exists()  # nothing renamed over
+
+
+def test_empty_recording_and_part_file_reading(tmp_path: Path):
+    p = tmp_path / "empty.mcap"
+    rec = McapRecorder(p)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    rec.close()
+    from rosbags.highlevel import AnyReader
+    with AnyReader([p]) as reader:
+        assert reader.message_count == 0 and [c.topic for c in reader.connections] == ["/a"]
+    assert list(read_messages(p)) == []
+    # an open recording's .part is readable (complete chunks) while it is being written
+    q = tmp_path / "open.mcap"
+    rec = McapRecorder(q)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    for i in range(10):
+        rec.write("/a", Float64(data=float(i)), i)
+    rec.flush()
+    assert [m.data for *_, m in read_messages(q.with_name(q.name + ".part"))] == [float(i) for i in range(10)]
+    stale = q.with_name(q.name + ".part").read_bytes()
+    rec.close()
+    q.with_name(q.name + ".part").write_bytes(stale)  # as left behind by a crash
+    with pytest.warns(UserWarning, match="moved to"):
+        rec2 = McapRecorder(q)
+    kept = q.with_name(q.name + ".part.1")
+    assert rec2.moved_aside == kept and len([k for k, _ in scan(kept) if k == "message"]) == 10
+    rec2.close()

@@ -116,18 +116,21 @@ def test_replay_reproduces_stream(recording: Path, listener: Listener, start_exe
         assert list(m.position) == [0.1 * i, 0.05 * i] and list(m.effort) == [1.0e4, 2.0e4 + i]
         assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == T0_NS + i * SPEED_DT_NS
     assert listener.wob == [1.0e5]
-    # timing: receive times vs recorded times. Slope = 1/rate within 2 % (the pacer schedules
-    # against the monotonic clock, so only the start offset and per-message jitter vary); jitter
-    # p95 < 15 ms allows for a shared 2-core machine (typical: < 1 ms).
+    # timing: receive (wall) times vs recorded times / rate. The pacer schedules every message
+    # against the monotonic clock, so wall - rec/rate is a constant offset plus delivery jitter.
+    # Robust metrics (a shared 2-core machine stalls either process now and then): rate from the
+    # medians of the first and last quarter within 2 %; |jitter| p90 < 10 ms (typical p95 < 1 ms).
     wall = np.array([w for w, _ in listener.speed])
     rec_s = np.arange(N) * SPEED_DT_NS / 1e9
-    slope, icpt = np.polyfit(rec_s, wall, 1)
-    assert abs(slope * rate - 1.0) < 0.02, slope
-    resid = wall - (slope * rec_s + icpt)
-    p50, p95 = np.percentile(np.abs(resid), [50, 95]) * 1e3
-    print(f"rate {rate}: slope*rate-1 = {slope * rate - 1:+.2e}, |jitter| p50 {p50:.3f} ms p95 {p95:.3f} ms")
-    assert np.percentile(np.abs(resid), 95) < 0.015, np.percentile(np.abs(resid), 95)
-    assert wall[-1] - wall[0] == pytest.approx(rec_s[-1] / rate, abs=0.05)
+    q = N // 4
+    speed = (np.median(rec_s[-q:]) - np.median(rec_s[:q])) / (np.median(wall[-q:]) - np.median(wall[:q]))
+    dev = wall - rec_s / rate
+    resid = np.abs(dev - np.median(dev))
+    p50, p90, p95 = np.percentile(resid, [50, 90, 95]) * 1e3
+    print(f"rate {rate}: achieved rate/requested - 1 = {speed / rate - 1:+.2e}, |jitter| p50 {p50:.3f} "
+          f"p90 {p90:.3f} p95 {p95:.3f} ms")
+    assert speed / rate == pytest.approx(1.0, abs=0.02)
+    assert p90 < 10.0
     # /clock from log times (not the bogus recorded /clock): one per distinct log time, monotonic
     clk = np.array(listener.clock)
     assert clk.size == N and clk[0] == T0_NS and clk[-1] == T0_NS + (N - 1) * SPEED_DT_NS

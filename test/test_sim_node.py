@@ -129,7 +129,7 @@ def core_trace(seconds: float, record_every: int, scheme: str = "implicit"):
     sim = Simulator(build_rom(cfg), make_law("hysteretic", beta1=0.14), top_drive=cfg.top_drive,
                     scheme=scheme)
     sim.reset(OMEGA_PAPER, 245e3)
-    return sim.advance(int(round(seconds / 5e-4)), record_every=record_every)
+    return sim.advance(round(seconds / 5e-4), record_every=record_every)
 
 
 def stop_and_wait(proc, sig: int) -> int:

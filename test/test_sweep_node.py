@@ -35,6 +35,7 @@ def ros():
     th.start()
     yield node
     ex.shutdown()
+    th.join(5.0)
     node.destroy_node()
     rclpy.shutdown()
 

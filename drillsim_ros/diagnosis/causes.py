@@ -131,6 +131,7 @@ class Selection:
     rounds: list[list[dict]] = field(default_factory=list)
     alpha: float = ALPHA
     min_gain_pct: float = 0.5
+    evaluator: Evaluator | None = None
 
 
 def _supported(c: Comparison, alpha_eff: float, min_gain_pct: float) -> bool:
@@ -213,7 +214,7 @@ def select_causes(d: Data, seg: Segmentation | None = None, candidates: tuple[st
             f"({cm.improved_cycles}/{cm.n_cycles} cycles better, Wilcoxon p = {cm.p_value:.3g}); "
             f"needed p < {alpha / max(1, len(candidates)):.3g}-level significance and >= {min_gain_pct:g} % gain"
             + extra)})
-    return Selection(base, final, chain, drop_one, rejected, rounds, alpha, min_gain_pct)
+    return Selection(base, final, chain, drop_one, rejected, rounds, alpha, min_gain_pct, ev)
 
 
 def evaluate_models(d: Data, specs: list[ModelSpec]) -> list[Evaluation]:

@@ -35,6 +35,10 @@ __all__ = ["CAUSES", "Data", "Fit", "ModelSpec", "fit_model", "heldout_errors", 
 
 CAUSES = ("shape", "hysteresis", "sensor_lag", "rock_variability")
 B1_FIXED = PAPER["b1"]
+# Weight of the breakaway-peak rows relative to a slip sample: small, so the peaks only pin the
+# directions the slip samples leave flat (the law below the fitted speeds) and cannot bend the
+# slip fit (a smoothed or lagged peak is biased by a few per cent).
+PEAK_WEIGHT = 0.05
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,11 @@ class Data:
     dt: float
     n_cycles: int
     wob_known: bool
+    peak_T: np.ndarray          # (k,) measured torque peak at each breakaway [N m]
+    peak_nb_T: np.ndarray       # (k, L) measured torque around each breakaway (NaN padded) [N m]
+    peak_nb_dT: np.ndarray      # (k, L) its slope [N m/s] (inverse of a sensor lag: T + tau dT/dt)
+    peak_wob: np.ndarray        # (k,) WOB at breakaway [N]
+    peak_wgrid: np.ndarray      # speeds [rad/s] over which the law's breakaway peak is sought
 
     def slip_idx(self) -> np.ndarray:
         return np.nonzero(self.slip)[0]
@@ -124,11 +133,46 @@ def prepare(rec: Record, seg: Segmentation, max_cycles: int | None = None,
     # interleaved blocks (2 W + 10 samples) for the per-cycle b0 estimate of held-out cycles
     blk = 2 * seg.window + 10
     half = ((np.arange(idx.size) // blk) % 2).astype(bool)
+    peak_T, nb_T, nb_dT, peak_wob = breakaway_peaks(rec, seg, used, wob)
+    wgrid = np.geomspace(1e-4, max(0.3 * seg.omega_ref_rad_s, 1e-3), 80)
     d = Data(rec.bit_speed_rad_s[idx], unsmoothed_speed(rec.bit_speed_rad_s, seg.window, rec.dt_s)[idx],
              seg.accel_rad_s2[idx], wob, rec.bit_torque_nm[idx],
              rec.time_s[idx], cyc, slip, seg.fit[idx], half, _runs(slip), seg.window, rec.dt_s,
-             int(used.size), rec.wob_n is not None or bool(wob_n))
+             int(used.size), rec.wob_n is not None or bool(wob_n), peak_T, nb_T, nb_dT, peak_wob, wgrid)
     return d, used
+
+
+def breakaway_peaks(rec: Record, seg: Segmentation, used: np.ndarray,
+                    wob_ws: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Measured torque peak at each cycle's breakaway (stick -> slip), its slope, and the WOB there.
+
+    The slip samples near the breakaway are excluded from the fit (the chain mixes stick and slip
+    there), but the peak itself - the static torque the bit must exceed to break free - pins the
+    low-speed part of the law (the fraction term's rising branch and peak, below the fitted speeds),
+    which the slip samples alone leave undetermined and which sets the simulated stick-slip.
+    Smoothing lowers a sharp peak slightly (of order the ramp times W dt / 4).
+    """
+    from scipy.signal import savgol_filter
+
+    T = rec.bit_torque_nm
+    n = max(5, 2 * seg.window + 3) | 1
+    dT = savgol_filter(T, n, 2, deriv=1, delta=rec.dt_s) if T.size > n else np.gradient(T, rec.dt_s)
+    reach = seg.guard + 2 * seg.window + 2
+    pk, pw = [], []
+    L = 2 * reach
+    nbT = np.full((used.size, L), np.nan)
+    nbD = np.full((used.size, L), np.nan)
+    for j, c in enumerate(used):
+        lo, hi = seg.onsets[c], seg.onsets[c + 1]
+        sl = np.nonzero(seg.slip[lo:hi])[0]
+        s0 = lo + (sl[0] if sl.size else 0)
+        a, b = max(lo, s0 - reach), min(hi, s0 + reach)
+        i = a + int(np.argmax(T[a:b]))
+        pk.append(T[i])
+        nbT[j, :b - a] = T[a:b]
+        nbD[j, :b - a] = dT[a:b]
+        pw.append(float(np.mean(rec.wob_n[a:b])) if rec.wob_n is not None else float(wob_ws[0]))
+    return np.asarray(pk), nbT, nbD, np.asarray(pw)
 
 
 def unsmoothed_speed(w: np.ndarray, window: int, dt: float) -> np.ndarray:
@@ -211,13 +255,36 @@ def _b0_per_cycle(A: np.ndarray, B: np.ndarray, T: np.ndarray, m: np.ndarray, cy
     return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
 
 
-def residuals(spec: ModelSpec, x: np.ndarray, d: Data, mask: np.ndarray) -> np.ndarray:
-    """Measured minus predicted torque [N m] on ``mask`` samples, b0 projected out."""
+def law_peak_unit(spec: ModelSpec, x: np.ndarray, d: Data) -> float:
+    """Breakaway peak of the law with b0 = 1 at the reference WOB: max over low speeds, accelerating."""
+    law = law_of(spec, unpack(spec, x))
+    return float(np.max(law.torque(d.peak_wgrid, 1e3, law.wob_ref_n)))
+
+
+def residuals(spec: ModelSpec, x: np.ndarray, d: Data, mask: np.ndarray, peaks: bool = True) -> np.ndarray:
+    """Measured minus predicted torque [N m] on ``mask`` samples, b0 projected out.
+
+    With ``peaks``, one extra row per training cycle: measured breakaway peak minus the law's peak
+    (for a sensor lag, the measured peak corrected by tau dT/dt, the first-order inverse of the lag).
+    """
     A, B = components(spec, x, d)
     if "rock_variability" in spec.causes:
         b0c = _b0_per_cycle(A, B, d.T, mask, d.cycle, d.n_cycles)
-        return (d.T - A - b0c[d.cycle] * B)[mask]
-    return (d.T - A - _b0_global(A, B, d.T, mask) * B)[mask]
+        r = (d.T - A - b0c[d.cycle] * B)[mask]
+        b0p = b0c
+    else:
+        b0g = _b0_global(A, B, d.T, mask)
+        r = (d.T - A - b0g * B)[mask]
+        b0p = np.full(d.n_cycles, b0g)
+    if not peaks:
+        return r
+    cyc = np.unique(d.cycle[mask])
+    pk = d.peak_T[cyc]
+    if "sensor_lag" in spec.causes:
+        tau = unpack(spec, x)["tau_s"]
+        pk = np.nanmax(d.peak_nb_T[cyc] + tau * d.peak_nb_dT[cyc], axis=1)
+    pred = b0p[cyc] * law_peak_unit(spec, x, d) * d.peak_wob[cyc] / WOB_REF_N
+    return np.concatenate([r, PEAK_WEIGHT * (pk - pred)])
 
 
 @dataclass
@@ -249,6 +316,10 @@ def _basis_init(d: Data, mask: np.ndarray, exps: list[tuple[float, float]],
             if coef[0] <= 0 or coef[1] <= 0:
                 continue
             r = float(np.sum((T - M @ coef) ** 2))
+            lawp = lawc(b0=coef[0], b2=coef[1] / coef[0], b3=b3,
+                        **({} if lawc is ReversibleLaw else {"b4": b4, "b5": b5}))
+            pk = float(np.max(lawp.torque(d.peak_wgrid, 1e3, WOB_REF_N)))
+            r += PEAK_WEIGHT**2 * float(np.sum((d.peak_T - pk * d.peak_wob / WOB_REF_N) ** 2))
             if r < best[0]:
                 best = (r, coef[1] / coef[0], b3, b4, b5)
     return best[1], best[2], best[3], best[4]

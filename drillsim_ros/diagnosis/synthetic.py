@@ -92,8 +92,8 @@ def _draw_law(effect: str, rng: np.random.Generator) -> tuple[BitRockLaw, dict[s
         truth.update(b4=b4, b5=b5)
     else:
         b4, b5 = 1.0, 2.0
-        b3 = float(10 ** rng.uniform(np.log10(0.003), np.log10(0.01)))
-        b2 = float(2.0 * np.sqrt(b3) * rng.uniform(1.3, 1.8))
+        b3 = float(10 ** rng.uniform(np.log10(0.1), np.log10(0.4)))
+        b2 = float(2.0 * np.sqrt(b3) * rng.uniform(1.6, 2.2))  # fraction-term peak (paper: 2.08)
     truth.update(b2=b2, b3=b3)
     if "hysteresis" in effect:
         beta1 = float(rng.uniform(0.15, 0.45))
@@ -108,13 +108,15 @@ def _draw_law(effect: str, rng: np.random.Generator) -> tuple[BitRockLaw, dict[s
 def _simulate(rom, law: BitRockLaw, omega: float, wob: float, warmup_s: float, duration_s: float,
               top_drive, b0_factors: np.ndarray | None) -> tuple[np.ndarray, ...]:
     sim = Simulator(rom, law, dt=DT_S, top_drive=top_drive)
-    sim.reset(omega, wob)
+    sim.reset(0.0, wob)  # start-up from rest: the bit sticks first, then the stick-slip limit cycle
+    sim.set_setpoints(omega_set_rad_s=omega)
     sim.advance(int(round(warmup_s / DT_S)))
     chunk = int(round(0.1 / DT_S))
     n_chunks = int(np.ceil(duration_s / 0.1))
     out = []
     armed = False
     k = 0
+    used = [1.0 if b0_factors is None else 1.0]
     for _ in range(n_chunks):
         tr = sim.advance(chunk, record_every=1)
         out.append(tr)
@@ -124,6 +126,7 @@ def _simulate(rom, law: BitRockLaw, omega: float, wob: float, warmup_s: float, d
             if armed and (w < 0.05 * omega).any():
                 k += 1
                 sim.set_law(type(law)(**{**law.params(), "b0": law.b0 * b0_factors[k % b0_factors.size]}))
+                used.append(float(b0_factors[k % b0_factors.size]))
                 armed = False
             if (w > 0.5 * omega).any() and not (w[-chunk // 4:] < 0.05 * omega).any():
                 armed = True
@@ -132,7 +135,7 @@ def _simulate(rom, law: BitRockLaw, omega: float, wob: float, warmup_s: float, d
     t = np.concatenate([o.time_s[:, 0] for o in out])
     return (t - t[0], np.concatenate([o.bit_speed_rad_s[:, 0] for o in out]),
             np.concatenate([o.bit_torque_nm[:, 0] for o in out]),
-            np.concatenate([o.top_speed_rad_s[:, 0] for o in out]))
+            np.concatenate([o.top_speed_rad_s[:, 0] for o in out]), np.asarray(used))
 
 
 def generate(seed: int, effect: str | None = None, duration_s: float = 110.0, warmup_s: float = 40.0,
@@ -150,7 +153,7 @@ def generate(seed: int, effect: str | None = None, duration_s: float = 110.0, wa
         window = int(rng.choice([1, 3, 5, 7]))
     for _attempt in range(40):
         law, truth = _draw_law(effect, rng)
-        rpm = float(rng.uniform(70.0, 130.0))
+        rpm = float(rng.uniform(60.0, 110.0))
         wob = float(rng.uniform(200e3, 267e3))
         omega = rpm_to_rad_s(rpm)
         factors = None
@@ -159,12 +162,16 @@ def generate(seed: int, effect: str | None = None, duration_s: float = 110.0, wa
             s = np.sqrt(np.log1p(cv**2))
             factors = np.exp(rng.normal(-0.5 * s * s, s, 400))
             truth["b0_cv"] = cv
-        t, w, T, top = _simulate(rom, law, omega, wob, warmup_s, duration_s, cfg.top_drive, factors)
+        t, w, T, top, used = _simulate(rom, law, omega, wob, warmup_s, duration_s, cfg.top_drive, factors)
         on = stick_onsets(w, omega)
-        if on.size >= 10 and np.mean(w < 0.05 * omega) > 0.04:
+        if on.size >= 10 and np.mean(np.abs(w) < 0.01 * omega) > 0.02:
             break
     else:
         raise RuntimeError(f"seed {seed}: no stick-slip operating point found for effect {effect}")
+    if factors is not None:
+        # realised spread over the complete cycles of the record (first and last partial ones dropped)
+        f_used = used[1:-1] if used.size > 3 else used
+        truth["b0_cv_realised"] = float(np.std(f_used, ddof=1) / np.mean(f_used))
     if effect == "sensor_lag":
         tau = float(rng.uniform(0.05, 0.25))
         truth["tau_s"] = tau

@@ -9,7 +9,8 @@ recorded type and the first recorded ``offered_qos_profiles`` entry (depth/histo
 unknown -> keep_last 10), at wall time ``t0 + (log_time - log_time_0) / rate``. ``/clock``
 (rosgraph_msgs/Clock) is published from the log times — before the first message of each new log
 time, at most ``--clock-hz`` per second of recorded time (0 = every distinct log time); a recorded
-``/clock`` topic is therefore not republished (for drillsim recordings both are the same sim time).
+``/clock`` topic is therefore not republished (for drillsim recordings both are the same sim time);
+with ``--no-clock`` no clock is generated and a recorded ``/clock`` is replayed like any topic.
 With ``--loop`` playback restarts at the end; the clock keeps increasing (offset by the recording
 span plus one sample period) so ``use_sim_time`` nodes never see time jump back.
 
@@ -43,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="restart at the end until interrupted")
     p.add_argument("--clock-hz", type=float, default=0.0,
                    help="max /clock rate per second of recorded time (0 = every distinct log time)")
-    p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
+    p.add_argument("--no-clock", action="store_true",
+                   help="do not generate /clock (a recorded /clock topic is then replayed like any other)")
     p.add_argument("--delay", type=float, default=0.0, help="seconds to wait before playing (>= 0)")
     p.add_argument("--wait-for-subscribers", action="store_true",
                    help="before playing, wait (up to --wait-timeout s) until every replayed topic "
@@ -132,11 +134,14 @@ class Player:
             self.clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(depth=10))
         self.counts = dict.fromkeys(self.publishers, 0)
         self.stop = False
+        self.max_late_s = 0.0  # worst publish time behind schedule
+        self.late_count = 0  # messages published > 5 ms behind schedule
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
         while not self.stop:
-            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+            pubs = [*self.publishers.values(), *([self.clock_pub] if self.clock_pub else [])]
+            if all(p.get_subscription_count() > 0 for p in pubs):
                 return True
             if time.monotonic() > end:
                 return False
@@ -175,6 +180,11 @@ class Player:
                     time.sleep(min(delay, 0.1))
                 if self.stop:
                     break
+                late = time.monotonic() - due
+                if late > self.max_late_s:
+                    self.max_late_s = late
+                if late > 0.005:
+                    self.late_count += 1
                 if self.clock_pub is not None:
                     ct = t + offset
                     if last_clock is None or (ct > last_clock and ct - last_clock >= clock_period):
@@ -239,7 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             log.error(str(exc))
             return 1
         time.sleep(0.3)  # let reliable transports deliver the tail before the node goes away
-        log.info(f"published {n} messages in {time.monotonic() - t0:.3f} s: "
+        log.info(f"published {n} messages in {time.monotonic() - t0:.3f} s "
+                 f"(max {player.max_late_s * 1e3:.1f} ms behind schedule, {player.late_count} > 5 ms late): "
                  + ", ".join(f"{t}={c}" for t, c in player.counts.items()))
         return 0
     finally:

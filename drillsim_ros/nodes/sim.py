@@ -20,6 +20,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,11 +102,13 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message, serialize_message
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
     from ..runtime import Pacer, RigRunner, RigSession, SessionConfig, steps_per_period
+    from ..runtime.cdr import CdrTemplate, float64_cdr
 
     setpoint_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                               reliability=ReliabilityPolicy.RELIABLE,
@@ -150,6 +153,12 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
                                                       self._on_speed, setpoint_qos)
             self.sub_wob = self.create_subscription(Float64, "wob_setpoint", self._on_wob, setpoint_qos)
             self._diag_name = f"{self.get_fully_qualified_name().lstrip('/')}: rig"
+            self._topic_names = {p: p.topic_name for p in (
+                self.pub_bit_speed, self.pub_bit_torque, self.pub_surface_torque, self.pub_ss,
+                self.pub_joints, self.pub_clock)}
+            self._build_templates()
+            self._matched: set = set()
+            self._matched_at = -math.inf
             self._lock = threading.Lock()
 
             self.recorder = None
@@ -236,7 +245,7 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
                                   (self.pub_joints, "sensor_msgs/msg/JointState", state_qos),
                                   (self.pub_clock, "rosgraph_msgs/msg/Clock", state_qos),
                                   (self.pub_diag, "diagnostic_msgs/msg/DiagnosticArray", diag_qos)):
-                rec.add_topic(pub.topic_name, typ, qos)
+                rec.add_topic(pub.topic_name, typ, qos)  # fully resolved names
             for sub in (self.sub_speed, self.sub_wob):
                 rec.add_topic(sub.topic_name, f64, setpoint_qos)
             return rec
@@ -261,30 +270,55 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
             self.runner.notify()
 
         # -- publishing (stepping thread) --------------------------------------------------
+        def _build_templates(self) -> None:
+            """CDR templates of /joint_states and /clock (see runtime.cdr), checked once."""
+            sec, nsec, dbl = 0x7A3B2C1D, 0x6E5F4A3B, [1.234567890123e-300 * (i + 1) for i in range(6)]
+            js = JointState()
+            js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
+            js.name = ["top_drive", "bit"]
+            js.position, js.velocity, js.effort = dbl[0:2], dbl[2:4], dbl[4:6]
+            clk = Clock()
+            clk.clock.sec, clk.clock.nanosec = sec, nsec
+            for attempt in range(3):  # padding bytes are not initialised by rmw: retry on a clash
+                try:
+                    self._js_cdr = CdrTemplate(serialize_message(js),
+                                               [("i", sec), ("I", nsec)] + [("d", d) for d in dbl])
+                    self._clock_cdr = CdrTemplate(serialize_message(clk), [("i", sec), ("I", nsec)])
+                    break
+                except ValueError:
+                    if attempt == 2:
+                        raise
+            vals = [12, 345, 1.5, -2.5, 3.25, 4.0, -5.0, 6.125]
+            back = deserialize_message(self._js_cdr.pack(vals), JointState)
+            got = [back.header.stamp.sec, back.header.stamp.nanosec, *back.position, *back.velocity,
+                   *back.effort]
+            back_clk = deserialize_message(self._clock_cdr.pack(vals[:2]), Clock)
+            if got != vals or list(back.name) != ["top_drive", "bit"] or \
+                    [back_clk.clock.sec, back_clk.clock.nanosec] != vals[:2]:
+                raise RuntimeError("CDR template self-check failed")
+
         def _publish(self, s) -> None:
             sec, nsec = divmod(s.time_ns, 1_000_000_000)
-            rec = self.recorder
-            out = [(self.pub_bit_speed, Float64(data=s.bit_speed_rad_s)),
-                   (self.pub_bit_torque, Float64(data=s.bit_torque_nm)),
-                   (self.pub_surface_torque, Float64(data=s.surface_torque_nm))]
+            out = [(self.pub_bit_speed, float64_cdr(s.bit_speed_rad_s)),
+                   (self.pub_bit_torque, float64_cdr(s.bit_torque_nm)),
+                   (self.pub_surface_torque, float64_cdr(s.surface_torque_nm))]
             if s.severity is not None:
-                out.append((self.pub_ss, Float64(data=s.severity)))
-            js = JointState()
-            js.header.stamp.sec = sec
-            js.header.stamp.nanosec = nsec
-            js.name = ["top_drive", "bit"]
-            js.position = [s.top_angle_rad, s.bit_angle_rad]
-            js.velocity = [s.top_speed_rad_s, s.bit_speed_rad_s]
-            js.effort = [s.surface_torque_nm, s.bit_torque_nm]
-            out.append((self.pub_joints, js))
-            clk = Clock()
-            clk.clock.sec = sec
-            clk.clock.nanosec = nsec
-            out.append((self.pub_clock, clk))
-            for pub, msg in out:
-                pub.publish(msg)
+                out.append((self.pub_ss, float64_cdr(s.severity)))
+            out.append((self.pub_joints, self._js_cdr.pack(
+                (sec, nsec, s.top_angle_rad, s.bit_angle_rad, s.top_speed_rad_s, s.bit_speed_rad_s,
+                 s.surface_torque_nm, s.bit_torque_nm))))
+            out.append((self.pub_clock, self._clock_cdr.pack((sec, nsec))))
+            rec = self.recorder
+            now = time.monotonic()
+            if now >= self._matched_at:  # refresh which topics have subscribers (10 Hz)
+                self._matched = {p for p in self._topic_names if p.get_subscription_count() > 0}
+                self._matched_at = now + 0.1
+            matched = self._matched
+            for pub, data in out:
+                if pub in matched:   # DDS write skipped while nobody listens (~5 us each at 2 kHz)
+                    pub.publish(data)
                 if rec is not None:
-                    rec.write(pub.topic_name, msg, s.time_ns)
+                    rec.write(self._topic_names[pub], data, s.time_ns)
 
         def _publish_diagnostics(self, snap) -> None:
             arr = DiagnosticArray()

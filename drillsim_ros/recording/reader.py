@@ -262,6 +262,11 @@ def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
     want = set(topics) if topics is not None else None
     if _has_footer(path):
         try:
+            yield from _read_raw_chunked(path, want)
+            return
+        except _FallbackError:
+            pass
+        try:
             yield from _read_raw_indexed(path, want)
             return
         except _FallbackError:
@@ -276,12 +281,12 @@ class _FallbackError(Exception):
 def _read_raw_indexed(path: str | os.PathLike[str], want: set[str] | None) -> Iterator[RawMessage]:
     from mcap.reader import make_reader
     infos: dict[int, ChannelInfo] = {}
+    first = True
     with open(path, "rb") as fh:
         try:
             reader = make_reader(fh)
             it = reader.iter_messages(topics=sorted(want) if want is not None else None,
                                       log_time_order=True)
-            first = True
             for sc, ch, m in it:
                 first = False
                 info = infos.get(ch.id)
@@ -294,6 +299,107 @@ def _read_raw_indexed(path: str | os.PathLike[str], want: set[str] | None) -> It
             if first:
                 raise _FallbackError() from exc
             raise RecordingError(f"{path}: {exc}") from exc
+
+
+def _chunk_messages(fh: BinaryIO, ci: Any, wanted: dict[int, ChannelInfo]
+                    ) -> Iterator[tuple[int, int, int, int, bytes]]:
+    """(log_time, channel_id, sequence, publish_time, data) of one chunk in log-time order.
+
+    The order comes from the chunk's message index records (vectorised; ties keep file order),
+    or from one pass over the record headers if the file has no message indexes. Messages are
+    then decoded one at a time, so a large chunk costs no stall.
+    """
+    import numpy as np
+
+    fh.seek(ci.chunk_start_offset)
+    op, ln = struct.unpack("<BQ", fh.read(9))
+    if op != fmt.OP_CHUNK:
+        raise RecordingError(f"no chunk at offset {ci.chunk_start_offset}")
+    mv = memoryview(fh.read(ln))
+    _, _, usize, crc = struct.unpack_from("<QQQI", mv, 0)
+    comp, o = _str(mv, 28)
+    (clen,) = struct.unpack_from("<Q", mv, o)
+    raw = _decompress(comp, bytes(mv[o + 8:o + 8 + clen]), usize)
+    if len(raw) != usize or (crc and zlib.crc32(raw) != crc):
+        raise RecordingError(f"chunk at offset {ci.chunk_start_offset}: size/CRC mismatch")
+    pairs = []
+    if ci.message_index_offsets:
+        for cid, off in ci.message_index_offsets.items():
+            if cid not in wanted:
+                continue
+            fh.seek(off)
+            iop, iln = struct.unpack("<BQ", fh.read(9))
+            body = fh.read(iln)
+            if iop != fmt.OP_MESSAGE_INDEX or len(body) != iln:
+                raise RecordingError(f"bad message index at offset {off}")
+            (n,) = struct.unpack_from("<I", body, 2)
+            pairs.append(np.frombuffer(body, dtype="<u8", count=n // 8, offset=6).reshape(-1, 2))
+    else:
+        rows, pos = [], 0
+        while pos + 9 + fmt.MESSAGE_FIXED <= usize:
+            rop, rln = struct.unpack_from("<BQ", raw, pos)
+            if rop == fmt.OP_MESSAGE:
+                cid, lt = struct.unpack_from("<H4xQ", raw, pos + 9)
+                if cid in wanted:
+                    rows.append((lt, pos))
+            pos += 9 + rln
+        if rows:
+            pairs.append(np.array(rows, dtype=np.uint64))
+    if not pairs:
+        return
+    allp = np.concatenate(pairs)
+    order = np.lexsort((allp[:, 1], allp[:, 0]))
+    unpack = struct.Struct("<BQHIQQ").unpack_from
+    for off in allp[order, 1].tolist():
+        _, rln, cid, seq, lt, pt = unpack(raw, off)
+        yield lt, cid, seq, pt, raw[off + 9 + fmt.MESSAGE_FIXED:off + 9 + rln]
+
+
+def _read_raw_chunked(path: str | os.PathLike[str], want: set[str] | None) -> Iterator[RawMessage]:
+    """Log-time-ordered read of a complete chunked file via its chunk and message indexes.
+
+    Chunks are opened lazily in order of their start time and merged (k-way) where they overlap.
+    """
+    import heapq
+
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        try:
+            summary = make_reader(fh).get_summary()
+        except Exception as exc:
+            raise _FallbackError() from exc
+        if (summary is None or not summary.chunk_indexes or summary.statistics is None
+                or summary.statistics.chunk_count != len(summary.chunk_indexes)):
+            raise _FallbackError()
+        infos: dict[int, ChannelInfo] = {}
+        for ch in summary.channels.values():
+            if want is not None and ch.topic not in want:
+                continue
+            sc = summary.schemas.get(ch.schema_id)
+            infos[ch.id] = ChannelInfo(ch.id, ch.topic, sc.name if sc else "", ch.message_encoding,
+                                       sc.encoding if sc else "", bytes(sc.data) if sc else b"",
+                                       dict(ch.metadata))
+        chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+        cursors: list[tuple[int, int, Any, Iterator]] = []  # (next log time, chunk order, item, iterator)
+        i = 0
+        while True:
+            # open every chunk that may hold a message earlier than the earliest pending one
+            while i < len(chunks) and (not cursors or chunks[i].message_start_time <= cursors[0][0]):
+                it = _chunk_messages(fh, chunks[i], infos)
+                first = next(it, None)
+                if first is not None:
+                    heapq.heappush(cursors, (first[0], i, first, it))
+                i += 1
+            if not cursors:
+                break
+            _, ci, m, it = cursors[0]
+            nxt = next(it, None)
+            if nxt is None:
+                heapq.heappop(cursors)
+            else:
+                heapq.heapreplace(cursors, (nxt[0], ci, nxt, it))
+            yield RawMessage(infos[m[1]], m[2], m[0], m[3], m[4])
 
 
 def _read_raw_scan(path: str | os.PathLike[str], want: set[str] | None) -> Iterator[RawMessage]:

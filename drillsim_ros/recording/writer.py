@@ -22,7 +22,8 @@ Durability: the file is ``<path>.part`` until ``close()`` renames it to ``<path>
 ``flush_interval_s`` the open chunk is closed (whatever its size), written, flushed and fsync'ed,
 so a SIGKILL or power loss loses at most about ``flush_interval_s`` of messages; the ``.part``
 file is then recovered with ``python -m drillsim_ros replay --recover IN.mcap.part OUT.mcap``
-(``reader.recover``).
+(``reader.recover``). A ``.part`` left by an earlier crash is never overwritten: it is moved to
+``<path>.part.N`` (with a warning). An existing ``<path>`` is replaced when the recording closes.
 
 Threading: ``write()`` only serialises the message and appends one record to an in-memory chunk
 under a short lock (a few µs; no I/O, no compression). A daemon writer thread compresses, writes
@@ -38,6 +39,7 @@ import struct
 import sys
 import threading
 import time
+import warnings
 import zlib
 from array import array
 from collections.abc import Mapping
@@ -57,6 +59,23 @@ _F64 = struct.Struct("<d")
 _LITTLE = sys.byteorder == "little"
 _HEAD, _OP_MESSAGE, _FIXED = fmt.MESSAGE_HEAD, fmt.OP_MESSAGE, fmt.MESSAGE_FIXED
 _CDR_LE = b"\x00\x01\x00\x00"  # CDR little-endian encapsulation header
+
+
+_II = struct.Struct("<iI")
+
+
+def _encode_float64(msg: Any) -> bytes:
+    return _CDR_LE + _F64.pack(msg.data)
+
+
+def _encode_clock(msg: Any) -> bytes:
+    c = msg.clock
+    return _CDR_LE + _II.pack(c.sec, c.nanosec)
+
+
+# byte-identical to rclpy.serialization.serialize_message for these fixed-layout types (tested),
+# 3-5x cheaper; everything else goes through serialize_message
+_FAST_ENCODERS = {"std_msgs/msg/Float64": _encode_float64, "rosgraph_msgs/msg/Clock": _encode_clock}
 
 
 def _library() -> str:
@@ -90,7 +109,7 @@ class _Channel:
     topic: str
     msg_type: str
     cls: type | None
-    fast_f64: bool
+    encode: Any  # msg -> CDR bytes
     seq: int = 0  # messages accepted (the MCAP sequence is this modulo 2**32)
 
 
@@ -142,6 +161,16 @@ class McapRecorder:
         self.error: BaseException | None = None
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.moved_aside: Path | None = None
+        if self.part_path.exists():  # left by a crashed run: keep it for recovery, never overwrite
+            n = 1
+            while self.part_path.with_name(f"{self.part_path.name}.{n}").exists():
+                n += 1
+            self.moved_aside = self.part_path.with_name(f"{self.part_path.name}.{n}")
+            os.replace(self.part_path, self.moved_aside)
+            warnings.warn(f"{self.part_path} existed (crashed recording?); moved to {self.moved_aside}; "
+                          "recover it with: python -m drillsim_ros replay --recover "
+                          f"{self.moved_aside} OUT.mcap", stacklevel=2)
         self._fh = open(self.part_path, "wb")  # closed in close()
         self._pos = 0
         self._emit(fmt.MAGIC + fmt.header("ros2", _library()))
@@ -152,7 +181,6 @@ class McapRecorder:
         self._chunk = _Chunk()
         self._outbox: list[Any] = []  # bytes (raw records) or _Chunk, in file order
         self._pending = 0
-        self._signaled = False
         self._reject = False  # closing, failed or backlog too large: write() drops (counted)
         self._closing = False
         self._closed = False
@@ -221,7 +249,7 @@ class McapRecorder:
             raw += crec
             self._outbox.append(raw)
             self._channels[topic] = _Channel(cid, topic, schema_name, cls,
-                                             schema_name == "std_msgs/msg/Float64" and cls is not None)
+                                             _FAST_ENCODERS.get(schema_name, serialize_message))
         self._wake.set()
 
     def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
@@ -237,10 +265,8 @@ class McapRecorder:
             data = bytes(msg)
         elif ch.cls is not None and type(msg) is not ch.cls:
             raise TypeError(f"topic {topic!r} records {ch.msg_type}, got {type(msg).__name__}")
-        elif ch.fast_f64:
-            data = _CDR_LE + _F64.pack(msg.data)  # == serialize_message(Float64) (tested)
         else:
-            data = serialize_message(msg)
+            data = ch.encode(msg)
         pub = log_time_ns if publish_time_ns is None else publish_time_ns
         with self._lock:
             if self._reject:
@@ -261,8 +287,8 @@ class McapRecorder:
             idx.append(off)
             ch.seq += 1
             c.n += 1
-            if off >= self.chunk_size and not self._signaled:
-                self._signaled = True
+            if off >= self.chunk_size:  # full: hand it to the writer thread (O(1), no I/O here)
+                self._seal_locked()
                 self._wake.set()
 
     @property
@@ -334,7 +360,6 @@ class McapRecorder:
             self._pending += len(c.buf)
             self._chunk = _Chunk()
             self._reject = self._closing or self.error is not None or self._pending > self._max_pending
-        self._signaled = False
 
     def _run(self) -> None:
         next_flush = time.monotonic() + self.flush_interval_s
@@ -348,6 +373,7 @@ class McapRecorder:
                 if flush_due or len(self._chunk.buf) >= self.chunk_size:
                     self._seal_locked()
                 items, self._outbox = self._outbox, []
+            done = 0
             try:
                 if self.error is None:
                     for item in items:
@@ -359,17 +385,20 @@ class McapRecorder:
                                                 or self._pending > self._max_pending)
                         elif isinstance(item, threading.Event):
                             self._sync()
-                            item.set()
                         else:
                             self._emit(item)
+                        done += 1
                     if flush_due:
                         self._sync()
-            except OSError as exc:
+            except Exception as exc:  # disk full, I/O error, ...: stop writing, keep the sim running
                 with self._lock:
                     self.error = exc
                     self._reject = True
-                    self._dropped += sum(x.n for x in items if isinstance(x, _Chunk))
             finally:
+                lost = sum(x.n for x in items[done:] if isinstance(x, _Chunk))
+                if lost:
+                    with self._lock:
+                        self._dropped += lost
                 for item in items:
                     if isinstance(item, threading.Event):
                         item.set()
@@ -472,7 +501,6 @@ def bag_metadata_yaml(file_name: str, start_ns: int, end_ns: int, message_count:
 
     ``topics``: (name, type, offered_qos_profiles YAML, type hash, message count).
     """
-    import yaml
 
     duration = max(0, end_ns - start_ns) if message_count else 0
     start = start_ns if message_count else 0
@@ -484,7 +512,7 @@ def bag_metadata_yaml(file_name: str, start_ns: int, end_ns: int, message_count:
         "message_count": message_count,
         "topics_with_message_count": [
             {"topic_metadata": {"name": name, "type": typ, "serialization_format": "cdr",
-                                "offered_qos_profiles": yaml.safe_load(qos) or [],
+                                "offered_qos_profiles": _qos_list(qos),
                                 "type_description_hash": th},
              "message_count": n}
             for name, typ, qos, th, n in topics],
@@ -497,6 +525,15 @@ def bag_metadata_yaml(file_name: str, start_ns: int, end_ns: int, message_count:
         "ros_distro": ROS_DISTRO,
     }
     return fmt.dump_yaml(doc)
+
+
+def _qos_list(text: str) -> list:
+    import yaml
+    try:
+        data = yaml.safe_load(text) if text else []
+    except yaml.YAMLError:
+        return []
+    return data if isinstance(data, list) else []
 
 
 def _fsync_dir(d: Path) -> None:

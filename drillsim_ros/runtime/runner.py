@@ -32,6 +32,28 @@ def steps_per_period(publish_rate_hz: float, dt_s: float) -> int:
     return max(1, round(1.0 / (publish_rate_hz * dt_s)))
 
 
+class _Wakeup:
+    """Auto-reset wake-up signal: a held lock that ``set`` releases and ``wait`` re-acquires.
+
+    ``threading.Event.wait`` builds a Condition waiter per call and costs ~4x the CPU of a
+    plain timed lock acquire at 2 kHz; this is as cheap as ``time.sleep`` but can be interrupted.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lock.acquire()
+
+    def set(self) -> None:
+        try:
+            self._lock.release()
+        except RuntimeError:  # already signalled
+            pass
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to ``timeout_s``; True if woken by ``set`` (the signal is consumed)."""
+        return self._lock.acquire(timeout=max(timeout_s, 0.0))
+
+
 @dataclass(frozen=True)
 class DiagnosticsSnapshot:
     """Level (0 OK, 1 WARN, 2 ERROR), one-line message and key/value pairs (strings)."""
@@ -70,7 +92,7 @@ class RigRunner:
         self.on_error = on_error
         self._clock = clock
         self._stop = threading.Event()
-        self._wake = threading.Event()
+        self._wake = _Wakeup()
         self._requests: deque[Callable[[], None]] = deque()
         self._diag_requested = False
         self._thread: threading.Thread | None = None
@@ -168,7 +190,6 @@ class RigRunner:
                 wait = min(p.deadline(next_pub), next_diag) - clock()
                 if wait > 0.0:
                     self._wake.wait(wait)
-                    self._wake.clear()
         # final diagnostics so the last state (counters) is visible
         self._emit_diagnostics(clock())
 

@@ -31,8 +31,11 @@ import threading
 from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
-from ..model import Simulator, build_rom, load_string_config, make_law
+import numpy as np
+
+from ..model import Simulator, build_rom, kernel, load_string_config, make_law
 from ..model.config import StringConfig
 from ..model.simulator import DT_PAPER_S, STATUS_TEXT
 from ..model.units import rpm_to_rad_s
@@ -120,8 +123,7 @@ class SetpointResult:
     reason: str = ""
 
 
-@dataclass(frozen=True)
-class RigSample:
+class RigSample(NamedTuple):
     """Rig state at the end of a chunk (SI). ``severity`` is None while |Omega_set| ~ 0."""
 
     steps: int
@@ -206,7 +208,8 @@ class RigSession:
         self.speed_setpoint_rad_s = float(cfg.initial_speed_rad_s)
         self.wob_setpoint_n = float(cfg.initial_wob_n)
         self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 3, 6, 10
-        self.sim.advance(0, record_every=1)  # load/compile the kernel now, not in the paced loop
+        self.sim.advance(0)  # load/compile the kernel now, not in the paced loop
+        self._phi_bt = np.ascontiguousarray(np.stack([self.rom.phi_bit, self.rom.phi_top]))  # (2, m)
         self.steps = 0                 # total steps since start (never reset)
         self._angle_offset = 0.0       # top-drive angle carried over numerical resets
         self.window = SlidingExtrema(cfg.ss_window_s)
@@ -283,14 +286,20 @@ class RigSession:
         """Advance ``steps`` (> 0) steps; the sample at the end, or None after a numerical failure."""
         sim = self.sim
         sim.reset_stats()
-        trace = sim.advance(steps, record_every=steps)
+        sim.advance(steps)
         self.steps += steps
-        st = sim.stats[0]
-        lo, hi = float(st[0]), float(st[1])  # kernel.ST_MIN_BIT_SPEED, ST_MAX_BIT_SPEED
-        vals = (float(sim.top_angle_rad[0]), float(trace.top_speed_rad_s[-1, 0]),
-                float(trace.bit_angle_rad[-1, 0]), float(trace.bit_speed_rad_s[-1, 0]),
-                float(trace.bit_torque_nm[-1, 0]), float(trace.surface_torque_nm[-1, 0]))
-        if not (sim.ok[0] and all(math.isfinite(v) for v in (*vals, lo, hi))):
+        lo, hi = sim.stats[0, :2].tolist()  # kernel.ST_MIN_BIT_SPEED, ST_MAX_BIT_SPEED
+        row = sim.s[0].tolist()
+        u_bit, u_top = (self._phi_bt @ sim.q[0]).tolist()
+        torque = row[kernel.S_BIT_TORQUE]
+        rom = self.rom
+        # surface torque exactly as ReducedOrderModel.surface_torque (top-element twist), in floats
+        surface = -rom.top_element_stiffness * (u_top - rom.surface_static_t * torque
+                                                 - rom.surface_static_w * row[kernel.S_OMEGA_TOP_DOT])
+        vals = (row[kernel.S_THETA_TOP], row[kernel.S_OMEGA_TOP], row[kernel.S_THETA_TOP] + u_bit,
+                row[kernel.S_BIT_SPEED], torque, surface)
+        # any NaN/inf makes the sum non-finite; finite values are far below overflow (|w| <= 1e4)
+        if int(sim.status[0]) != kernel.STATUS_OK or not math.isfinite(sum(vals) + lo + hi):
             self._numerical_failure()
             return None
         t_ns = self.time_ns

@@ -83,9 +83,13 @@ def main(argv: list[str] | None = None) -> int:
     bar = None
     progress = None
     if not args.no_progress and sys.stderr.isatty():
+        import shutil
+
         from tqdm import tqdm
 
-        bar = tqdm(total=rpm.size * wob.size, unit="pt", desc="stability map")
+        size = shutil.get_terminal_size()  # falls back to 80 x 24 when a pty reports 0 x 0
+        bar = tqdm(total=rpm.size * wob.size, unit="pt", desc="stability map", ncols=size.columns,
+                   nrows=size.lines)
 
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)

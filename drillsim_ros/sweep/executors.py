@@ -150,18 +150,20 @@ def run_map(spec: SweepSpec, rpm: np.ndarray, wob_kn: np.ndarray, *, executor: s
     if scheduler is not None:
         used = _run_dask(scheduler, spec, rf, wf, chunks, collect, cancel, connect_timeout_s)
         executor, workers = "dask", used
-    elif executor == "serial" or (executor != "threads" and workers == 1 and len(chunks) == 1):
+    elif executor == "serial" or (executor == "process" and len(chunks) == 1):  # no pool for one chunk
         executor, workers = "serial", 1
         for sl in chunks:
             collect(sl, run_chunk(spec, rf[sl], wf[sl], cancel=cancel.is_set))
     elif executor == "threads":
+        workers = min(workers, len(chunks))
         with cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="sweep") as pool:
             futs = {pool.submit(run_chunk, spec, rf[sl], wf[sl], cancel.is_set): sl for sl in chunks}
             _drain(futs, collect, cancel, on_cancel=lambda: None)
     else:
         ctx = mp.get_context("spawn")
         ev = ctx.Event()
-        pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
+        workers = min(workers, len(chunks))
+        pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                       initializer=_init_worker, initargs=(ev, nice))
         try:
             futs = {pool.submit(_worker_run, spec, rf[sl], wf[sl]): sl for sl in chunks}

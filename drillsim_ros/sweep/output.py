@@ -84,6 +84,8 @@ def summary(m: StabilityMap) -> dict:
     finite = m.ss[np.isfinite(m.ss)]
     spec = m.spec
     hyst = spec.model == "hysteretic"
+    with np.errstate(invalid="ignore"):
+        flips = (m.ss_first >= SS_STABLE_LIMIT) != (m.ss_second >= SS_STABLE_LIMIT)
     return {
         "grid": {"rpm": m.rpm.tolist(), "wob_kn": m.wob_kn.tolist(), "n_rpm": int(m.rpm.size),
                  "n_wob": int(m.wob_kn.size), "n_points": int(m.n_points), "layout": "rpm-major"},
@@ -109,6 +111,7 @@ def summary(m: StabilityMap) -> dict:
                     "reason": STATUS_TEXT.get(int(m.status[i, j]), "unknown")}
                    for i, j in np.argwhere(failed)],
         "n_unsettled": int(unsettled.sum()),
+        "n_unsettled_classification_changed": int(np.sum(unsettled & flips)),
         "unsettled": [{"rpm": float(R[i, j]), "wob_kn": float(W[i, j]),
                        "ss_first_half": float(m.ss_first[i, j]), "ss_second_half": float(m.ss_second[i, j])}
                       for i, j in np.argwhere(unsettled)],

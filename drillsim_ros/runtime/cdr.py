@@ -1,0 +1,53 @@
+"""Fast CDR encoding of the fixed-layout messages the sim publishes at up to 2 kHz (no rclpy).
+
+Publishing pre-serialized bytes (``Publisher.publish(bytes)``) costs about half of publishing a
+message object, and the same bytes go to the MCAP recorder without a second serialization.
+
+A :class:`CdrTemplate` is built once from a message serialized by rclpy with *sentinel* values in
+the fields that change (``serialize_message`` in the node); the byte offsets of those fields are
+located by searching for the sentinels, so no layout is hard-coded. ``pack(values)`` then writes the
+new values into a copy of the template. Only fields whose size does not change (numbers, and
+sequences of constant length) can be templated; the node checks every template once against
+``deserialize_message``.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+
+__all__ = ["F64_CDR_HEADER", "CdrTemplate", "float64_cdr"]
+
+F64_CDR_HEADER = b"\x00\x01\x00\x00"   # CDR little-endian encapsulation
+_F64 = struct.Struct("<d")
+
+
+def float64_cdr(x: float) -> bytes:
+    """CDR bytes of std_msgs/Float64 (12 bytes)."""
+    return F64_CDR_HEADER + _F64.pack(x)
+
+
+class CdrTemplate:
+    """Template bytes + one struct per templated field, found via sentinels.
+
+    ``fields`` is a sequence of (struct format, sentinel value); sentinels must be unique byte
+    patterns within ``template``.
+    """
+
+    def __init__(self, template: bytes, fields: Sequence[tuple[str, float | int]]) -> None:
+        self.template = bytes(template)
+        self._fields: list[tuple[int, struct.Struct]] = []
+        for fmt, sentinel in fields:
+            s = struct.Struct("<" + fmt)
+            pattern = s.pack(sentinel)
+            off = self.template.find(pattern)
+            if off < 0 or self.template.find(pattern, off + 1) >= 0:
+                raise ValueError(f"sentinel {sentinel!r} not found exactly once in the template")
+            self._fields.append((off, s))
+
+    def pack(self, values: Sequence[float | int]) -> bytes:
+        """Template with ``values`` (same order as the fields) written in."""
+        buf = bytearray(self.template)
+        for (off, s), v in zip(self._fields, values, strict=True):
+            s.pack_into(buf, off, v)
+        return bytes(buf)
