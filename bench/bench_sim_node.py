@@ -278,8 +278,12 @@ def run_latency(duration_s: float) -> dict:
         seen = seq
         lat.append((r1 - sent[seq]) * 1e3)
     lat = np.array(lat)
+    # the client's own receive lag: arrival time vs sim stamp, relative to the best case
+    rl = js[:, 0] - js[:, 1] * 1e-9
+    rl = (rl - rl.min()) * 1e3
     return {"echoed": len(sent), "matched": len(lat), "p50_ms": pct(lat, 50), "p99_ms": pct(lat, 99),
-            "max_ms": float(lat.max()) if len(lat) else float("nan")}
+            "max_ms": float(lat.max()) if len(lat) else float("nan"),
+            "rx_lag_p50_ms": pct(rl, 50), "rx_lag_p99_ms": pct(rl, 99)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -325,7 +329,9 @@ def main(argv: list[str] | None = None) -> int:
             elif name == "latency":
                 r = run_latency(args.duration)
                 print(f"latency      closed loop p50 {r['p50_ms']:.3f} ms p99 {r['p99_ms']:.3f} ms max "
-                      f"{r['max_ms']:.2f} ms ({r['matched']} of {r['echoed']} echoed setpoints matched)",
+                      f"{r['max_ms']:.2f} ms ({r['matched']} of {r['echoed']} echoed setpoints matched) | "
+                      f"client /joint_states receive lag p50 {r['rx_lag_p50_ms']:.3f} ms p99 "
+                      f"{r['rx_lag_p99_ms']:.3f} ms",
                       flush=True)
             else:
                 print(f"unknown scenario {name}", file=sys.stderr)

@@ -368,14 +368,22 @@ def sim_beside_sweep(publish_rate_hz: float, quiet_s: float = 10.0) -> None:
         time.sleep(quiet_s)
         t1, c1 = time.monotonic(), cpu_s()
         summarize(f"sim {publish_rate_hz:g} Hz alone        ", t0, t1, c0, c1)
-        rpm, wob, _, _ = paper_points()
-        spec = SweepSpec(model="hysteretic", beta1=0.14, sim_time_s=150.0, settle_time_s=100.0)
+        import tempfile
+
         t0, c0 = time.monotonic(), cpu_s()
-        m = run_map(spec, rpm, wob)
+        with tempfile.TemporaryDirectory() as tmp:  # the sweep as a user runs it: the CLI, own process
+            cli = subprocess.run([sys.executable, "-m", "drillsim_ros", "stability_map", "--rpm", PAPER_RPM,
+                                  "--wob-kn", PAPER_WOB, "--model", "hysteretic", "--beta1", "0.14",
+                                  "--out", tmp, "--no-progress"], capture_output=True, text=True, check=True)
         t1, c1 = time.monotonic(), cpu_s()
         summarize(f"sim {publish_rate_hz:g} Hz beside sweep ", t0 + 2.0, t1, c0, c1)
-        print(f"  (sweep meanwhile: paper map hysteretic 0.14 in {m.wall_s:.1f} s, "
-              f"{m.executor} x{m.workers})")
+        dips = [(t - t0, float(v["real_time_factor_achieved"])) for t, v in rows
+                if t0 <= t <= t1 + 1.0 and float(v["real_time_factor_achieved"]) < 0.99]
+        if dips:
+            print("  RTF windows < 0.99 (s after sweep start: RTF): "
+                  + ", ".join(f"{t:.1f}: {r:.3f}" for t, r in dips) + f"; sweep lasted {t1 - t0:.1f} s")
+        print(f"  (sweep meanwhile, python -m drillsim_ros stability_map, paper grid, hysteretic 0.14, "
+              f"150 s: {cli.stdout.splitlines()[0]})")
     finally:
         proc.terminate()
         try:

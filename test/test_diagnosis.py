@@ -18,12 +18,21 @@ from drillsim_ros.diagnosis import diagnose, load_csv
 from drillsim_ros.diagnosis.cli import main
 from drillsim_ros.diagnosis.synthetic import generate, write_csv
 
-CASES = [("none", 0), ("none", 1), ("none", 2),
-         ("shape", 0), ("shape", 1),
-         ("hysteresis", 0), ("hysteresis", 1),
-         ("shape+hysteresis", 2), ("shape+hysteresis", 1),
-         ("sensor_lag", 0), ("sensor_lag", 3),
-         ("rock_variability", 0), ("rock_variability", 2)]
+CASES = [
+    ("none", 0),
+    ("none", 1),
+    ("none", 2),
+    ("shape", 0),
+    ("shape", 1),
+    ("hysteresis", 0),
+    ("hysteresis", 1),
+    ("shape+hysteresis", 2),
+    ("shape+hysteresis", 1),
+    ("sensor_lag", 0),
+    ("sensor_lag", 3),
+    ("rock_variability", 0),
+    ("rock_variability", 2),
+]
 
 
 def _far(f: float | None, ref: float) -> float:
@@ -76,8 +85,15 @@ def test_cli_json_and_report(tmp_path: Path) -> None:
     assert res["baseline"]["law"] == "eq11" and set(res["baseline"]["params"]) >= {"b0", "b1", "b2", "b3"}
     assert res["causes"] == ["hysteresis"]
     f = res["findings"][0]
-    assert set(f) == {"cause", "evidence", "statistic", "params", "heldout_rmse_before_nm",
-                      "heldout_rmse_after_nm", "gain_pct"}
+    assert set(f) == {
+        "cause",
+        "evidence",
+        "statistic",
+        "params",
+        "heldout_rmse_before_nm",
+        "heldout_rmse_after_nm",
+        "gain_pct",
+    }
     assert {r["cause"] for r in res["rejected"]} == {"shape", "sensor_lag", "rock_variability"}
     assert {"stick_slip_hz", "ss"} <= set(res["simulation"]["extended"])
     for name in ("report.md", "torque_vs_speed.png", "residuals.png", "bit_speed_sim_vs_measured.png"):
@@ -95,7 +111,19 @@ def test_constant_inputs_from_arguments(tmp_path: Path) -> None:
     assert main([str(csv), "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["simulation"] is None and "surface speed" in res["simulation_skipped"]
-    assert main([str(csv), "--json", str(out), "--surface-speed-rad-s", f"{syn.surface_rpm * math.pi / 30:.6f}",
-                 "--wob-n", f"{syn.wob_n:.1f}"]) == 0
+    assert (
+        main(
+            [
+                str(csv),
+                "--json",
+                str(out),
+                "--surface-speed-rad-s",
+                f"{syn.surface_rpm * math.pi / 30:.6f}",
+                "--wob-n",
+                f"{syn.wob_n:.1f}",
+            ]
+        )
+        == 0
+    )
     res = json.loads(out.read_text())
     assert res["causes"] == [] and res["simulation"] is not None

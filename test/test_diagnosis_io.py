@@ -119,3 +119,60 @@ def test_record_validation_direct() -> None:
     t2[50:] += 1.0  # a 1 s gap
     with pytest.raises(DiagnosisInputError, match="not uniform"):
         validate_record(Record(t2, np.ones(100), np.ones(100), source="x"))
+
+
+def _write_mcap(path: Path, rec: Record, wob_n: float) -> None:
+    """A recording in the sim node's layout (topics, types, log time = sim time)."""
+    rec_mod = pytest.importorskip("drillsim_ros.recording")
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    with rec_mod.McapRecorder(str(path)) as r:
+        r.add_topic("/bit/speed", "std_msgs/msg/Float64")
+        r.add_topic("/bit/torque", "std_msgs/msg/Float64")
+        r.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        r.add_topic("/wob_setpoint", "std_msgs/msg/Float64")
+        r.write("/wob_setpoint", Float64(data=wob_n), log_time_ns=0)
+        for t, w, T, s in zip(rec.time_s, rec.bit_speed_rad_s, rec.bit_torque_nm, rec.surface_speed_rad_s):
+            ns = round(t * 1e9)
+            r.write("/bit/speed", Float64(data=float(w)), log_time_ns=ns)
+            r.write("/bit/torque", Float64(data=float(T)), log_time_ns=ns)
+            js = JointState(name=["top_drive", "bit"], velocity=[float(s), float(w)])
+            r.write("/joint_states", js, log_time_ns=ns)
+
+
+def test_mcap_input_matches_csv(tmp_path: Path) -> None:
+    """An MCAP in the sim's topics gives the same record (and diagnosis) as the CSV."""
+    from drillsim_ros.diagnosis import diagnose
+    from drillsim_ros.diagnosis.io import load_record
+    from drillsim_ros.diagnosis.synthetic import generate
+
+    syn = generate(0, "sensor_lag")
+    p = tmp_path / "run.mcap"
+    _write_mcap(p, syn.record, syn.wob_n)
+    rec = load_record(p)
+    assert rec.n == syn.record.n
+    np.testing.assert_allclose(rec.bit_torque_nm, syn.record.bit_torque_nm)
+    np.testing.assert_allclose(rec.surface_speed_rad_s, syn.record.surface_speed_rad_s)
+    np.testing.assert_allclose(rec.wob_n, syn.wob_n)
+    np.testing.assert_allclose(rec.time_s, syn.record.time_s - syn.record.time_s[0], atol=1e-9)
+    res = diagnose(rec).result
+    assert res["causes"] == ["sensor_lag"]
+
+
+def test_mcap_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    pytest.importorskip("drillsim_ros.recording")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap at all")
+    assert main([str(bad)]) == 2
+    assert "MCAP" in capsys.readouterr().err
+    rec_mod = pytest.importorskip("drillsim_ros.recording")
+    from std_msgs.msg import Float64
+
+    p = tmp_path / "speed_only.mcap"
+    with rec_mod.McapRecorder(str(p)) as r:
+        r.add_topic("/bit/speed", "std_msgs/msg/Float64")
+        for i in range(100):
+            r.write("/bit/speed", Float64(data=1.0), log_time_ns=i * 10_000_000)
+    assert main([str(p)]) == 2
+    assert "/bit/torque" in capsys.readouterr().err

@@ -191,7 +191,7 @@ def test_numerical_failure_resets_and_never_returns_nonfinite(string_cfg):
     vals = [nxt.top_angle_rad, nxt.top_speed_rad_s, nxt.bit_angle_rad, nxt.bit_speed_rad_s,
             nxt.bit_torque_nm, nxt.surface_torque_nm]
     assert all(math.isfinite(v) for v in vals)
-    assert nxt.top_speed_rad_s == pytest.approx(s.speed_setpoint_rad_s, rel=1e-9)  # Eq. 3 restart
+    assert nxt.top_speed_rad_s == pytest.approx(s.speed_setpoint_rad_s, rel=1e-9)  # Eq. 6, 10 restart
     assert nxt.top_angle_rad > good.top_angle_rad  # angle continues from the last good value
 
 
@@ -228,5 +228,22 @@ def test_runner_keeps_real_time(string_cfg):
     r.stop()
     wall = time.monotonic() - t0
     st = p.stats()
-    assert st.sim_time_s == pytest.approx(wall, abs=0.05)   # loose: shared CI machine
+    # sim time tracks wall time except for backlog explicitly dropped (counted) after a stall
+    assert st.sim_time_s + st.dropped_wall_s == pytest.approx(wall, abs=0.05)
+    assert st.dropped_wall_s == 0.0 or st.catchup_drops > 0
     assert abs(len(samples) - st.steps) <= 1
+
+
+def test_cdr_template_and_float64():
+    import struct
+
+    from drillsim_ros.runtime.cdr import CdrTemplate, float64_cdr
+
+    assert float64_cdr(1.5) == b"\x00\x01\x00\x00" + struct.pack("<d", 1.5)
+    tpl_bytes = b"\x00\x01\x00\x00" + struct.pack("<iId", 0x7A3B2C1D, 0x6E5F4A3B, 1.25e-300) + b"tail"
+    t = CdrTemplate(tpl_bytes, [("i", 0x7A3B2C1D), ("I", 0x6E5F4A3B), ("d", 1.25e-300)])
+    out = t.pack((7, 8, -2.5))
+    assert out[:4] == b"\x00\x01\x00\x00" and out.endswith(b"tail")
+    assert struct.unpack("<iId", out[4:20]) == (7, 8, -2.5)
+    with pytest.raises(ValueError):
+        CdrTemplate(tpl_bytes, [("d", 3.0)])

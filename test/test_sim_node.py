@@ -282,3 +282,103 @@ def test_real_time_2khz_smooth_torque_and_sigterm(start_exe, make_probe, tmp_pat
     assert np.percentile(d2, 99) < 1e-3 * np.percentile(d2_paper, 99)
     assert d2.max() < 0.05 * d2_paper.max()
     assert_recording_matches(bag, probe)
+
+
+def test_params_file_namespace_and_runtime_parameter(start_exe, ctx):
+    """``--params-file config/sim.yaml`` works, names are relative (a namespace moves every topic),
+    and publish_rate_hz can be changed at run time through the parameter service."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    node = rclpy.create_node("sim_ns_probe", context=ctx)
+    stamps: list[int] = []
+    diag: list[DiagnosticArray] = []
+    node.create_subscription(JointState, "/rig1/joint_states",
+                             lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec),
+                             STATE)
+    node.create_subscription(DiagnosticArray, "/rig1/diagnostics", diag.append, 10)
+    cli = node.create_client(SetParameters, "/rig1/drillsim/set_parameters")
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        proc = start_exe("sim", "--ros-args", "--params-file", "config/sim.yaml", "-r", "__ns:=/rig1",
+                         "-p", "real_time_factor:=5.0")
+        end = time.monotonic() + 60.0
+        while len(stamps) < 200 and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        assert len(stamps) >= 200, Path(proc.log_path).read_text()
+        assert np.all(np.diff(stamps[-100:]) == 10_000_000)          # 100 Hz from the params file
+        while not diag and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        assert diag and diag[-1].status[0].name == "rig1/drillsim: rig"
+        assert cli.wait_for_service(timeout_sec=10.0)
+        req = SetParameters.Request(parameters=[ParameterMsg(
+            name="publish_rate_hz", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                         double_value=400.0))])
+        fut = cli.call_async(req)
+        while not fut.done() and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        assert fut.result().results[0].successful
+        n0 = len(stamps)
+        while len(stamps) < n0 + 400 and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        assert np.all(np.diff(stamps[-200:]) == 2_500_000)            # now 400 Hz
+        bad = SetParameters.Request(parameters=[ParameterMsg(
+            name="model", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="nope"))])
+        fut = cli.call_async(bad)
+        while not fut.done() and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        assert not fut.result().results[0].successful
+        assert proc.poll() is None
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+@pytest.mark.parametrize(("args", "code"), [(["--help"], 0), (["--bogus"], 2),
+                                            (["--ros-args", "-p", "model:=nope"], 2),
+                                            (["--ros-args", "-p", "max_wob_n:=-5.0"], 2)])
+def test_cli_exit_codes(args, code):
+    import subprocess
+    import sys
+
+    from conftest import exe_env
+
+    p = subprocess.run([sys.executable, "-m", "drillsim_ros", "sim", *args], env=exe_env(),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == code, p.stdout + p.stderr
+    if code == 2:
+        assert "sim:" in p.stderr
+
+
+def test_numerical_blow_up_reported_and_reset(start_exe, make_probe, tmp_path):
+    """The paper's explicit scheme is unstable on a short, stiff string (dt > 2 zeta / omega_10):
+    the node reports ERROR, publishes nothing non-finite, resets to Eq. 10 and keeps sim time."""
+    import yaml
+
+    d = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "paper_string.yaml").read_text())
+    d["sections"][0]["length_m"], d["sections"][1]["length_m"] = 300.0, 100.0
+    short = tmp_path / "short_string.yaml"
+    short.write_text(yaml.safe_dump(d))
+    probe = make_probe("/joint_states", "/bit/speed")
+    proc = start_exe("sim", "--ros-args", "-p", f"string_config:={short}", "-p", "scheme:=paper",
+                     "-p", "real_time_factor:=5.0")
+    assert wait_for(lambda: probe.sim_time() >= 0.0, 60.0), Path(proc.log_path).read_text()
+    t0 = probe.sim_time()
+    assert wait_for(lambda: probe.sim_time() > t0 + 4.0 and probe.diag, 30.0)
+    err = [x for x in probe.diag if x["numerical_health"] == "ERROR"]
+    assert err and all(x["level"] == 2 for x in err) and "blow-up" in err[-1]["last_numerical_error"]
+    t, vel, eff, _ = probe.joints()
+    assert np.all(np.isfinite(vel)) and np.all(np.isfinite(eff))
+    assert np.all(np.isfinite([m.data for _, m in probe.data["/bit/speed"]]))
+    assert np.all(np.diff(t) > 0)                                   # sim time keeps going
+    assert np.allclose(vel[:, 0], OMEGA_PAPER)                      # top drive stays at its setpoint
+    gaps = np.nonzero(np.diff(t) > 0.011)[0]                        # failed periods are not published
+    assert len(gaps) >= 1
+    # restart from Eq. 6/10 (string untwisted and at rest, top drive at the setpoint): the bit
+    # starts from ~0 and every restart is the same trajectory
+    assert np.all(np.abs(vel[gaps + 1, 1]) < 0.1 * OMEGA_PAPER)
+    assert np.ptp(vel[gaps + 1, 1]) < 1e-9
+    assert np.all(np.abs(vel[:, 1]) < 1e4)                          # below the runaway limit
+    assert proc.poll() is None

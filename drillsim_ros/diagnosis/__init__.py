@@ -6,5 +6,12 @@ extended model, simulation level, report. Entry point: ``python -m drillsim_ros 
 from .core import DiagnoseOptions, Diagnosis, diagnose
 from .io import DiagnosisInputError, Record, load_csv, load_record
 
-__all__ = ["DiagnoseOptions", "Diagnosis", "DiagnosisInputError", "Record", "diagnose", "load_csv",
-           "load_record"]
+__all__ = [
+    "DiagnoseOptions",
+    "Diagnosis",
+    "DiagnosisInputError",
+    "Record",
+    "diagnose",
+    "load_csv",
+    "load_record",
+]

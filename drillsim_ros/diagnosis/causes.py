@@ -77,7 +77,7 @@ class Evaluator:
         cnt = np.zeros(d.n_cycles)
         for test in self.folds:
             train = d.fit & ~np.isin(d.cycle, test)
-            f = fit_model(spec, d, train, x0=full.x, max_nfev=60)
+            f = fit_model(spec, d, train, x0=full.x, max_nfev=40)
             s, c = heldout_errors(f, d, test)
             sse += s
             cnt += c
@@ -101,11 +101,15 @@ class Comparison:
     def statistic(self, alpha_eff: float) -> dict:
         d = self.before.cycle_mse - self.after.cycle_mse
         rel = d / np.maximum(self.before.cycle_mse, 1e-300)
-        return {"test": "one-sided Wilcoxon signed-rank, per-cycle held-out MSE before - after",
-                "p_value": self.p_value, "alpha": alpha_eff, "n_cycles": self.n_cycles,
-                "cycles_improved": self.improved_cycles,
-                "median_cycle_gain_pct": float(100.0 * np.median(rel)),
-                "heldout_rmse_gain_pct": self.gain_pct}
+        return {
+            "test": "one-sided Wilcoxon signed-rank, per-cycle held-out MSE before - after",
+            "p_value": self.p_value,
+            "alpha": alpha_eff,
+            "n_cycles": self.n_cycles,
+            "cycles_improved": self.improved_cycles,
+            "median_cycle_gain_pct": float(100.0 * np.median(rel)),
+            "heldout_rmse_gain_pct": self.gain_pct,
+        }
 
 
 def compare(cause: str, before: Evaluation, after: Evaluation) -> Comparison:
@@ -115,7 +119,9 @@ def compare(cause: str, before: Evaluation, after: Evaluation) -> Comparison:
         p = 1.0
     else:
         p = float(wilcoxon(dd, alternative="greater", zero_method="zsplit").pvalue)
-    gain = 100.0 * (1.0 - after.heldout_rmse_nm / before.heldout_rmse_nm) if before.heldout_rmse_nm > 0 else 0.0
+    gain = (
+        100.0 * (1.0 - after.heldout_rmse_nm / before.heldout_rmse_nm) if before.heldout_rmse_nm > 0 else 0.0
+    )
     return Comparison(cause, before, after, p, float(gain), int((dd > 0).sum()), int(dd.size))
 
 
@@ -125,8 +131,8 @@ class Selection:
 
     baseline: Evaluation
     final: Evaluation
-    chain: list[Comparison]              # forward chain of the supported causes, largest gain first
-    drop_one: dict[str, Comparison]      # final vs final minus the cause
+    chain: list[Comparison]  # forward chain of the supported causes, largest gain first
+    drop_one: dict[str, Comparison]  # final vs final minus the cause
     rejected: list[dict]
     rounds: list[list[dict]] = field(default_factory=list)
     alpha: float = ALPHA
@@ -138,8 +144,13 @@ def _supported(c: Comparison, alpha_eff: float, min_gain_pct: float) -> bool:
     return c.p_value < alpha_eff and c.gain_pct >= min_gain_pct
 
 
-def select_causes(d: Data, seg: Segmentation | None = None, candidates: tuple[str, ...] = CAUSES,
-                  alpha: float = ALPHA, min_gain_pct: float = 0.5) -> Selection:
+def select_causes(
+    d: Data,
+    seg: Segmentation | None = None,
+    candidates: tuple[str, ...] = CAUSES,
+    alpha: float = ALPHA,
+    min_gain_pct: float = 0.5,
+) -> Selection:
     """Forward selection + backward check of the causes on held-out cycles (module docstring)."""
     ev = Evaluator(d)
     base = ev(ModelSpec())
@@ -150,11 +161,20 @@ def select_causes(d: Data, seg: Segmentation | None = None, candidates: tuple[st
     while remaining:
         comps = [compare(c, current, ev(current.spec.with_(c))) for c in remaining]
         a_eff = alpha / len(comps)
-        rounds.append([{"model": current.spec.label, "cause": c.cause, "p_value": c.p_value,
-                        "gain_pct": c.gain_pct, "supported": _supported(c, a_eff, min_gain_pct)}
-                       for c in comps])
+        rounds.append(
+            [
+                {
+                    "model": current.spec.label,
+                    "cause": c.cause,
+                    "p_value": c.p_value,
+                    "gain_pct": c.gain_pct,
+                    "supported": _supported(c, a_eff, min_gain_pct),
+                }
+                for c in comps
+            ]
+        )
         for c in comps:
-            first_try.setdefault(c.cause, c)
+            first_try[c.cause] = c  # the last round in which the cause was tried
         ok = [c for c in comps if _supported(c, a_eff, min_gain_pct)]
         if not ok:
             break
@@ -165,8 +185,10 @@ def select_causes(d: Data, seg: Segmentation | None = None, candidates: tuple[st
     selected = set(current.spec.causes)
     dropped: dict[str, Comparison] = {}
     while selected:
-        drops = {c: compare(c, ev(ModelSpec(frozenset(selected - {c}))), ev(ModelSpec(frozenset(selected))))
-                 for c in selected}
+        drops = {
+            c: compare(c, ev(ModelSpec(frozenset(selected - {c}))), ev(ModelSpec(frozenset(selected))))
+            for c in selected
+        }
         a_eff = alpha / len(drops)
         weak = [c for c, cm in drops.items() if not _supported(cm, a_eff, min_gain_pct)]
         if not weak:
@@ -193,10 +215,18 @@ def select_causes(d: Data, seg: Segmentation | None = None, candidates: tuple[st
         if c in dropped:
             cm = dropped[c]
             others = ", ".join(sorted(selected)) or "the baseline"
-            rejected.append({"cause": c, "why": (
-                f"it improved the held-out fit on its own, but with {others} in the model removing it "
-                f"changes the held-out RMSE by only {cm.gain_pct:.2f} % (Wilcoxon p = {cm.p_value:.3g}): "
-                f"the effect it captured is explained better by {others}")})
+            rejected.append(
+                {
+                    "cause": c,
+                    "why": (
+                        "it improved the held-out fit on its own, "
+                        f"but with {others} in the model removing it "
+                        f"changes the held-out RMSE by only {cm.gain_pct:.2f} "
+                        f"% (Wilcoxon p = {cm.p_value:.3g}): "
+                        f"the effect it captured is explained better by {others}"
+                    ),
+                }
+            )
             continue
         cm = first_try.get(c)
         if cm is None:
@@ -205,15 +235,23 @@ def select_causes(d: Data, seg: Segmentation | None = None, candidates: tuple[st
             rival = "sensor_lag" if c == "hysteresis" else "hysteresis"
             extra = ""
             if rival in selected:
-                extra = (f"; the acceleration-ordered loop is explained by {rival}, whose model "
-                         "predicts it better on held-out cycles")
+                extra = (
+                    f"; the acceleration-ordered loop is explained by {rival}, whose model "
+                    "predicts it better on held-out cycles"
+                )
         else:
             extra = ""
-        rejected.append({"cause": c, "why": (
-            f"adding it to {cm.before.spec.label} changes the held-out RMSE by {cm.gain_pct:.2f} % "
-            f"({cm.improved_cycles}/{cm.n_cycles} cycles better, Wilcoxon p = {cm.p_value:.3g}); "
-            f"needed p < {alpha / max(1, len(candidates)):.3g}-level significance and >= {min_gain_pct:g} % gain"
-            + extra)})
+        rejected.append(
+            {
+                "cause": c,
+                "why": (
+                    f"adding it to {cm.before.spec.label} changes the held-out RMSE by {cm.gain_pct:.2f} % "
+                    f"({cm.improved_cycles}/{cm.n_cycles} cycles better, Wilcoxon p = {cm.p_value:.3g}); "
+                    f"needed p < {alpha / max(1, len(candidates)):.3g}-level "
+                    f"significance and >= {min_gain_pct:g} % gain" + extra
+                ),
+            }
+        )
     return Selection(base, final, chain, drop_one, rejected, rounds, alpha, min_gain_pct, ev)
 
 

@@ -62,8 +62,9 @@ def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]
 
 
-def estimate_smoothing_window(x: np.ndarray, mask: np.ndarray, rate_hz: float,
-                              max_window: int = 15) -> tuple[int, float]:
+def estimate_smoothing_window(
+    x: np.ndarray, mask: np.ndarray, rate_hz: float, max_window: int = 15
+) -> tuple[int, float]:
     """Width W [samples] of a centred moving average applied to noisy data, from the noise spectrum.
 
     A W-sample box has spectral nulls at multiples of rate/W: the power spectrum of the first
@@ -105,7 +106,7 @@ def estimate_smoothing_window(x: np.ndarray, mask: np.ndarray, rate_hz: float,
 
 def acceleration(w: np.ndarray, dt: float) -> np.ndarray:
     """Bit acceleration [rad/s^2] by a quadratic Savitzky-Golay derivative over ~40 ms (>= 3 samples)."""
-    n = max(3, int(round(0.04 / dt)) | 1)
+    n = max(3, round(0.04 / dt) | 1)
     if n >= w.size:
         return np.gradient(w, dt)
     return savgol_filter(w, n, 2, deriv=1, delta=dt)
@@ -122,18 +123,20 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
     if not omega_ref_rad_s > 0:
         raise DiagnosisInputError(
             f"{rec.source}: mean speed {omega_ref_rad_s:.3g} rad/s is not positive; "
-            "the diagnosis needs forward rotation with stick-slip")
+            "the diagnosis needs forward rotation with stick-slip"
+        )
     on = stick_onsets(w, omega_ref_rad_s, STICK_FRACTION, REARM_FRACTION)
     k = on.size - 1
     if k < min_cycles:
         raise DiagnosisInputError(
             f"{rec.source}: found {max(k, 0)} complete stick-slip cycle(s) (stick = bit speed below "
             f"{STICK_FRACTION:g} x {omega_ref_rad_s:.3g} rad/s); need at least {min_cycles} for "
-            "held-out cycle scoring. Use a longer record or one with stick-slip.")
+            "held-out cycle scoring. Use a longer record or one with stick-slip."
+        )
     n = rec.n
     cycle = np.full(n, -1, dtype=np.int64)
     for c in range(k):
-        cycle[on[c]:on[c + 1]] = c
+        cycle[on[c] : on[c + 1]] = c
     slip = (w > STICK_FRACTION * omega_ref_rad_s) & (cycle >= 0)
     stick = (w <= STICK_FRACTION * omega_ref_rad_s) & (cycle >= 0)
     # smoothing window from the noise in the smooth parts of the record (transitions excluded)
@@ -141,7 +144,7 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
     for m in (slip, stick):
         s0, e0 = _runs(m)
         for s, e in zip(s0, e0):
-            smooth_parts[s + 15:e - 15] = True
+            smooth_parts[s + 15 : e - 15] = True
     wt, rt = estimate_smoothing_window(rec.bit_torque_nm, smooth_parts, rec.rate_hz)
     ws, rs = estimate_smoothing_window(w, smooth_parts, rec.rate_hz)
     window, evidence = (wt, rt) if rt >= rs else (ws, rs)
@@ -149,8 +152,8 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
     fit = slip.copy()
     starts, ends = _runs(slip)
     for s, e in zip(starts, ends):
-        fit[s:min(e, s + guard)] = False
-        fit[max(s, e - guard):e] = False
+        fit[s : min(e, s + guard)] = False
+        fit[max(s, e - guard) : e] = False
     # acceleration resolution: in stick interiors the true acceleration is 0, so the spread of the
     # estimate there is its noise; where |a| < 2 sigma_a the sign of the acceleration is not resolved
     # and no acceleration-dependent law (Eq. 13) can be tested, so those samples are left out
@@ -163,7 +166,10 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
         sigma_a = 0.0
     fit &= np.abs(accel) > 2.0 * sigma_a
     if not fit.any():
-        raise DiagnosisInputError(f"{rec.source}: no slip samples left after excluding the stick/slip "
-                                  f"transitions ({guard} samples each side)")
-    return Segmentation(on, cycle, slip, fit, float(omega_ref_rad_s), int(window), float(evidence),
-                        int(guard), accel, sigma_a)
+        raise DiagnosisInputError(
+            f"{rec.source}: no slip samples left after excluding the stick/slip "
+            f"transitions ({guard} samples each side)"
+        )
+    return Segmentation(
+        on, cycle, slip, fit, float(omega_ref_rad_s), int(window), float(evidence), int(guard), accel, sigma_a
+    )

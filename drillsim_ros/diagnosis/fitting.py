@@ -106,19 +106,23 @@ class Data:
     dt: float
     n_cycles: int
     wob_known: bool
-    peak_T: np.ndarray          # (k,) measured torque peak at each breakaway [N m]
-    peak_nb_T: np.ndarray       # (k, L) measured torque around each breakaway (NaN padded) [N m]
-    peak_nb_dT: np.ndarray      # (k, L) its slope [N m/s] (inverse of a sensor lag: T + tau dT/dt)
-    peak_wob: np.ndarray        # (k,) WOB at breakaway [N]
-    peak_wgrid: np.ndarray      # speeds [rad/s] over which the law's breakaway peak is sought
+    peak_t: np.ndarray  # (k,) measured torque peak at each breakaway [N m]
+    peak_nb_t: np.ndarray  # (k, L) measured torque around each breakaway (NaN padded) [N m]
+    peak_nb_dt: np.ndarray  # (k, L) its slope [N m/s] (inverse of a sensor lag: T + tau dT/dt)
+    peak_wob: np.ndarray  # (k,) WOB at breakaway [N]
+    peak_wgrid: np.ndarray  # speeds [rad/s] over which the law's breakaway peak is sought
 
     def slip_idx(self) -> np.ndarray:
         return np.nonzero(self.slip)[0]
 
 
-def prepare(rec: Record, seg: Segmentation, max_cycles: int | None = None,
-            wob_n: float | None = None) -> tuple[Data, np.ndarray]:
-    """Working set from the complete cycles (at most ``max_cycles``, evenly spread); returns (data, used cycle ids)."""
+def prepare(
+    rec: Record, seg: Segmentation, max_cycles: int | None = None, wob_n: float | None = None
+) -> tuple[Data, np.ndarray]:
+    """Working set from the complete cycles (at most ``max_cycles``, evenly spread).
+
+    Returns (data, ids of the cycles used).
+    """
     k = seg.n_cycles
     used = np.arange(k)
     if max_cycles is not None and k > max_cycles:
@@ -135,15 +139,34 @@ def prepare(rec: Record, seg: Segmentation, max_cycles: int | None = None,
     half = ((np.arange(idx.size) // blk) % 2).astype(bool)
     peak_T, nb_T, nb_dT, peak_wob = breakaway_peaks(rec, seg, used, wob)
     wgrid = np.geomspace(1e-4, max(0.3 * seg.omega_ref_rad_s, 1e-3), 80)
-    d = Data(rec.bit_speed_rad_s[idx], unsmoothed_speed(rec.bit_speed_rad_s, seg.window, rec.dt_s)[idx],
-             seg.accel_rad_s2[idx], wob, rec.bit_torque_nm[idx],
-             rec.time_s[idx], cyc, slip, seg.fit[idx], half, _runs(slip), seg.window, rec.dt_s,
-             int(used.size), rec.wob_n is not None or bool(wob_n), peak_T, nb_T, nb_dT, peak_wob, wgrid)
+    d = Data(
+        rec.bit_speed_rad_s[idx],
+        unsmoothed_speed(rec.bit_speed_rad_s, seg.window, rec.dt_s)[idx],
+        seg.accel_rad_s2[idx],
+        wob,
+        rec.bit_torque_nm[idx],
+        rec.time_s[idx],
+        cyc,
+        slip,
+        seg.fit[idx],
+        half,
+        _runs(slip),
+        seg.window,
+        rec.dt_s,
+        int(used.size),
+        rec.wob_n is not None or bool(wob_n),
+        peak_T,
+        nb_T,
+        nb_dT,
+        peak_wob,
+        wgrid,
+    )
     return d, used
 
 
-def breakaway_peaks(rec: Record, seg: Segmentation, used: np.ndarray,
-                    wob_ws: np.ndarray) -> tuple[np.ndarray, ...]:
+def breakaway_peaks(
+    rec: Record, seg: Segmentation, used: np.ndarray, wob_ws: np.ndarray
+) -> tuple[np.ndarray, ...]:
     """Measured torque peak at each cycle's breakaway (stick -> slip), its slope, and the WOB there.
 
     The slip samples near the breakaway are excluded from the fit (the chain mixes stick and slip
@@ -169,8 +192,8 @@ def breakaway_peaks(rec: Record, seg: Segmentation, used: np.ndarray,
         a, b = max(lo, s0 - reach), min(hi, s0 + reach)
         i = a + int(np.argmax(T[a:b]))
         pk.append(T[i])
-        nbT[j, :b - a] = T[a:b]
-        nbD[j, :b - a] = dT[a:b]
+        nbT[j, : b - a] = T[a:b]
+        nbD[j, : b - a] = dT[a:b]
         pw.append(float(np.mean(rec.wob_n[a:b])) if rec.wob_n is not None else float(wob_ws[0]))
     return np.asarray(pk), nbT, nbD, np.asarray(pw)
 
@@ -247,8 +270,9 @@ def _b0_global(A: np.ndarray, B: np.ndarray, T: np.ndarray, m: np.ndarray) -> fl
     return float(np.dot(B[m], T[m] - A[m]) / bb) if bb > 0 else 0.0
 
 
-def _b0_per_cycle(A: np.ndarray, B: np.ndarray, T: np.ndarray, m: np.ndarray, cyc: np.ndarray,
-                  k: int) -> np.ndarray:
+def _b0_per_cycle(
+    A: np.ndarray, B: np.ndarray, T: np.ndarray, m: np.ndarray, cyc: np.ndarray, k: int
+) -> np.ndarray:
     c = cyc[m]
     num = np.bincount(c, B[m] * (T[m] - A[m]), minlength=k)
     den = np.bincount(c, B[m] * B[m], minlength=k)
@@ -279,10 +303,10 @@ def residuals(spec: ModelSpec, x: np.ndarray, d: Data, mask: np.ndarray, peaks: 
     if not peaks:
         return r
     cyc = np.unique(d.cycle[mask])
-    pk = d.peak_T[cyc]
+    pk = d.peak_t[cyc]
     if "sensor_lag" in spec.causes:
         tau = unpack(spec, x)["tau_s"]
-        pk = np.nanmax(d.peak_nb_T[cyc] + tau * d.peak_nb_dT[cyc], axis=1)
+        pk = np.nanmax(d.peak_nb_t[cyc] + tau * d.peak_nb_dt[cyc], axis=1)
     pred = b0p[cyc] * law_peak_unit(spec, x, d) * d.peak_wob[cyc] / WOB_REF_N
     return np.concatenate([r, PEAK_WEIGHT * (pk - pred)])
 
@@ -301,25 +325,35 @@ class Fit:
     success: bool
 
 
-def _basis_init(d: Data, mask: np.ndarray, exps: list[tuple[float, float]],
-                b3s: np.ndarray) -> tuple[float, float, float, float]:
+def _basis_init(
+    d: Data, mask: np.ndarray, exps: list[tuple[float, float]], b3s: np.ndarray
+) -> tuple[float, float, float, float]:
     """Grid over (b4, b5, b3) with T ~ b0 u0 + c u1 solved linearly; returns best (b2, b3, b4, b5)."""
     w, a, f, T = d.w_model[mask], d.a[mask], d.wob[mask], d.T[mask]
     u0 = ReversibleLaw(b0=1.0, b2=0.0).torque(w, a, f)
     best = (np.inf, PAPER["b2"], PAPER["b3"], 1.0, 2.0)
     for b4, b5 in exps:
         for b3 in b3s:
-            lawc = (FlexibleLaw if (b4, b5) != (1.0, 2.0) else ReversibleLaw)
-            u1 = lawc(b0=1.0, b2=1.0, b3=b3, **({} if lawc is ReversibleLaw else {"b4": b4, "b5": b5})).torque(w, a, f) - u0
+            lawc = FlexibleLaw if (b4, b5) != (1.0, 2.0) else ReversibleLaw
+            u1 = (
+                lawc(b0=1.0, b2=1.0, b3=b3, **({} if lawc is ReversibleLaw else {"b4": b4, "b5": b5})).torque(
+                    w, a, f
+                )
+                - u0
+            )
             M = np.column_stack([u0, u1])
             coef, *_ = np.linalg.lstsq(M, T, rcond=None)
             if coef[0] <= 0 or coef[1] <= 0:
                 continue
             r = float(np.sum((T - M @ coef) ** 2))
-            lawp = lawc(b0=coef[0], b2=coef[1] / coef[0], b3=b3,
-                        **({} if lawc is ReversibleLaw else {"b4": b4, "b5": b5}))
+            lawp = lawc(
+                b0=coef[0],
+                b2=coef[1] / coef[0],
+                b3=b3,
+                **({} if lawc is ReversibleLaw else {"b4": b4, "b5": b5}),
+            )
             pk = float(np.max(lawp.torque(d.peak_wgrid, 1e3, WOB_REF_N)))
-            r += PEAK_WEIGHT**2 * float(np.sum((d.peak_T - pk * d.peak_wob / WOB_REF_N) ** 2))
+            r += PEAK_WEIGHT**2 * float(np.sum((d.peak_t - pk * d.peak_wob / WOB_REF_N) ** 2))
             if r < best[0]:
                 best = (r, coef[1] / coef[0], b3, b4, b5)
     return best[1], best[2], best[3], best[4]
@@ -351,7 +385,7 @@ def initial_x(spec: ModelSpec, d: Data, mask: np.ndarray, parent: Fit | None = N
             cand = [[b1, np.log(b2)] for b1 in (0.05, 0.15, 0.3, 0.5) for b2 in (1.0, 3.0, 10.0, 30.0, 100.0)]
     if "sensor_lag" in spec.causes:
         taus = [p["tau_s"]] if "tau_s" in p else [0.02, 0.05, 0.1, 0.2, 0.4]
-        cand = [c + [np.log(t)] for c in cand for t in taus]
+        cand = [[*c, np.log(t)] for c in cand for t in taus]
     best, best_cost = None, np.inf
     for c in cand:
         xc = np.clip(np.asarray(x + c, float), lo + 1e-9, hi - 1e-9)
@@ -361,16 +395,36 @@ def initial_x(spec: ModelSpec, d: Data, mask: np.ndarray, parent: Fit | None = N
     return best
 
 
-def fit_model(spec: ModelSpec, d: Data, mask: np.ndarray, x0: np.ndarray | None = None,
-              parent: Fit | None = None, max_nfev: int = 200) -> Fit:
+def fit_model(
+    spec: ModelSpec,
+    d: Data,
+    mask: np.ndarray,
+    x0: np.ndarray | None = None,
+    parent: Fit | None = None,
+    max_nfev: int = 200,
+) -> Fit:
     """Least-squares fit of ``spec`` on the ``mask`` samples (Eq. 11/12/13 + measurement model)."""
     if x0 is None:
         x0 = initial_x(spec, d, mask, parent)
     lo, hi = spec.bounds()
     x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+    # the smoothed residuals are correlated over ~W samples: every (W // 2)-th one carries the
+    # information at a fraction of the cost (b0 and the scores still use every sample)
+    sub = mask.copy()
+    stride = max(1, d.window // 2)
+    if stride > 1:
+        keep = np.zeros_like(mask)
+        keep[np.nonzero(mask)[0][::stride]] = True
+        sub = keep
     try:
-        res = least_squares(lambda x: residuals(spec, x, d, mask), x0, bounds=(lo, hi), method="trf",
-                            x_scale=1.0, max_nfev=max_nfev)
+        res = least_squares(
+            lambda x: residuals(spec, x, d, sub),
+            x0,
+            bounds=(lo, hi),
+            method="trf",
+            x_scale=1.0,
+            max_nfev=max_nfev,
+        )
         x, ok = res.x, bool(res.success)
     except ValueError:  # a law constraint hit at a trial point (should not happen with bounds)
         x, ok = x0, False

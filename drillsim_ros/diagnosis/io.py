@@ -13,8 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "DiagnosisInputError", "Record", "load_csv",
-           "load_mcap", "load_record", "validate_record"]
+__all__ = [
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "DiagnosisInputError",
+    "Record",
+    "load_csv",
+    "load_mcap",
+    "load_record",
+    "validate_record",
+]
 
 REQUIRED_COLUMNS = ("time_s", "bit_speed_rad_s", "bit_torque_nm")
 OPTIONAL_COLUMNS = ("surface_speed_rad_s", "wob_n")
@@ -59,8 +67,14 @@ class Record:
     def slice(self, i0: int, i1: int) -> Record:
         """Samples [i0, i1) as a new record (views)."""
         opt = {k: (None if getattr(self, k) is None else getattr(self, k)[i0:i1]) for k in OPTIONAL_COLUMNS}
-        return Record(self.time_s[i0:i1], self.bit_speed_rad_s[i0:i1], self.bit_torque_nm[i0:i1],
-                      source=self.source, notes=list(self.notes), **opt)
+        return Record(
+            self.time_s[i0:i1],
+            self.bit_speed_rad_s[i0:i1],
+            self.bit_torque_nm[i0:i1],
+            source=self.source,
+            notes=list(self.notes),
+            **opt,
+        )
 
 
 def _line(row: int) -> int:
@@ -73,14 +87,19 @@ def validate_record(rec: Record, where: str = "row") -> Record:
 
     ``where`` = "row" gives CSV line numbers in messages; anything else gives sample indices.
     """
+
     def loc(i: int) -> str:
         return f"line {_line(i)} (data row {i + 1})" if where == "row" else f"sample {i}"
 
     if rec.n < MIN_SAMPLES:
         raise DiagnosisInputError(f"{rec.source}: only {rec.n} samples; need at least {MIN_SAMPLES}")
-    cols = {"time_s": rec.time_s, "bit_speed_rad_s": rec.bit_speed_rad_s,
-            "bit_torque_nm": rec.bit_torque_nm, "surface_speed_rad_s": rec.surface_speed_rad_s,
-            "wob_n": rec.wob_n}
+    cols = {
+        "time_s": rec.time_s,
+        "bit_speed_rad_s": rec.bit_speed_rad_s,
+        "bit_torque_nm": rec.bit_torque_nm,
+        "surface_speed_rad_s": rec.surface_speed_rad_s,
+        "wob_n": rec.wob_n,
+    }
     for name, x in cols.items():
         if x is None:
             continue
@@ -89,20 +108,23 @@ def validate_record(rec: Record, where: str = "row") -> Record:
             i = int(np.argmax(bad))
             raise DiagnosisInputError(
                 f"{rec.source}: column '{name}' has a missing/NaN/inf value at {loc(i)} "
-                f"({int(bad.sum())} such rows in all); remove or fill those rows")
+                f"({int(bad.sum())} such rows in all); remove or fill those rows"
+            )
     d = np.diff(rec.time_s)
     if (d <= 0).any():
         i = int(np.argmax(d <= 0)) + 1
         raise DiagnosisInputError(
             f"{rec.source}: column 'time_s' is not strictly increasing at {loc(i)} "
-            f"(t = {rec.time_s[i]:.9g} s after {rec.time_s[i - 1]:.9g} s)")
+            f"(t = {rec.time_s[i]:.9g} s after {rec.time_s[i - 1]:.9g} s)"
+        )
     med = float(np.median(d))
     irregular = np.abs(d - med) > 0.25 * med
     if irregular.mean() > 0.01 or (d > 3.0 * med).any():
-        i = int(np.argmax((np.abs(d - med) > 0.25 * med))) + 1
+        i = int(np.argmax(np.abs(d - med) > 0.25 * med)) + 1
         raise DiagnosisInputError(
             f"{rec.source}: sampling is not uniform (median step {med:.6g} s, step "
-            f"{d[i - 1]:.6g} s at {loc(i)}); resample the record to a constant rate first")
+            f"{d[i - 1]:.6g} s at {loc(i)}); resample the record to a constant rate first"
+        )
     if rec.wob_n is not None and (rec.wob_n <= 0).any():
         i = int(np.argmax(rec.wob_n <= 0))
         raise DiagnosisInputError(f"{rec.source}: column 'wob_n' must be > 0 N; {rec.wob_n[i]:g} at {loc(i)}")
@@ -128,7 +150,8 @@ def load_csv(path: str | Path) -> Record:
         if missing:
             raise DiagnosisInputError(
                 f"{p}: missing required column(s) {', '.join(missing)} in the header "
-                f"(found: {', '.join(header) or 'nothing'}); required: {', '.join(REQUIRED_COLUMNS)}")
+                f"(found: {', '.join(header) or 'nothing'}); required: {', '.join(REQUIRED_COLUMNS)}"
+            )
         wanted = [c for c in (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS) if c in header]
         idx = [header.index(c) for c in wanted]
         rows: list[list[float]] = []
@@ -144,11 +167,13 @@ def load_csv(path: str | Path) -> Record:
                     except IndexError:
                         raise DiagnosisInputError(
                             f"{p}: line {_line(r)} (data row {r + 1}) has {len(row)} fields; "
-                            f"column '{c}' (field {j + 1}) is missing") from None
+                            f"column '{c}' (field {j + 1}) is missing"
+                        ) from None
                     except ValueError:
                         raise DiagnosisInputError(
                             f"{p}: line {_line(r)} (data row {r + 1}), column '{c}': "
-                            f"{row[j]!r} is not a number") from None
+                            f"{row[j]!r} is not a number"
+                        ) from None
                     vals.append(v)
                 rows.append(vals)
         except (csv.Error, UnicodeDecodeError) as exc:
@@ -157,8 +182,14 @@ def load_csv(path: str | Path) -> Record:
         raise DiagnosisInputError(f"{p}: no data rows after the header")
     a = np.asarray(rows, dtype=float)
     col = {c: a[:, k].copy() for k, c in enumerate(wanted)}
-    rec = Record(col["time_s"], col["bit_speed_rad_s"], col["bit_torque_nm"],
-                 col.get("surface_speed_rad_s"), col.get("wob_n"), source=str(p))
+    rec = Record(
+        col["time_s"],
+        col["bit_speed_rad_s"],
+        col["bit_torque_nm"],
+        col.get("surface_speed_rad_s"),
+        col.get("wob_n"),
+        source=str(p),
+    )
     return validate_record(rec)
 
 

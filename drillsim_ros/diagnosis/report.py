@@ -50,7 +50,9 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
     ax.plot(d.w[dn], d.T[dn], ".", ms=2, color="tab:green", alpha=0.35, label="measured, decelerating")
     ax.plot(d.w[idx], base_p[idx], ".", ms=1.5, color="tab:red", alpha=0.6, label="baseline Eq. 11 (fitted)")
     if sel.final.spec.causes:
-        ax.plot(d.w[idx], fin_p[idx], ".", ms=1.5, color="k", alpha=0.6, label=f"extended: {res['final']['law']}")
+        ax.plot(
+            d.w[idx], fin_p[idx], ".", ms=1.5, color="k", alpha=0.6, label=f"extended: {res['final']['law']}"
+        )
     ax.set_xlabel("bit speed [rad/s]")
     ax.set_ylabel("bit torque [N m]")
     ax.set_title("Torque vs bit speed on the fitted slip samples (transitions excluded)")
@@ -68,11 +70,14 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
     for lab, r, col in (("baseline", rb, "tab:red"), ("final", rf, "k")):
         axs[0].plot(d.w[idx], r[idx], ".", ms=1.5, alpha=0.4, color=col, label=lab)
         axs[1].plot(d.a[idx], r[idx], ".", ms=1.5, alpha=0.4, color=col, label=lab)
-        c_rms = np.sqrt(np.bincount(d.cycle[m], r[m] ** 2, minlength=d.n_cycles)
-                        / np.maximum(np.bincount(d.cycle[m], minlength=d.n_cycles), 1))
+        c_rms = np.sqrt(
+            np.bincount(d.cycle[m], r[m] ** 2, minlength=d.n_cycles)
+            / np.maximum(np.bincount(d.cycle[m], minlength=d.n_cycles), 1)
+        )
         axs[2].plot(np.arange(d.n_cycles), c_rms, "o-", ms=3, color=col, label=f"{lab} (cycle RMS)")
-        cm = (np.bincount(d.cycle[m], r[m], minlength=d.n_cycles)
-              / np.maximum(np.bincount(d.cycle[m], minlength=d.n_cycles), 1))
+        cm = np.bincount(d.cycle[m], r[m], minlength=d.n_cycles) / np.maximum(
+            np.bincount(d.cycle[m], minlength=d.n_cycles), 1
+        )
         axs[2].plot(np.arange(d.n_cycles), cm, "x--", ms=3, color=col, alpha=0.6, label=f"{lab} (cycle mean)")
     axs[0].set_xlabel("bit speed [rad/s]")
     axs[1].set_xlabel("bit acceleration [rad/s^2]")
@@ -111,42 +116,72 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
         files.append(p)
 
     # report.md
-    L = ["# Diagnosis report", "", f"Input: `{res['input']['source']}` — {res['input']['samples']} samples, "
-         f"{res['input']['duration_s']:.1f} s at {res['input']['rate_hz']:.4g} Hz, {res['input']['cycles']} "
-         f"stick-slip cycles ({res['input']['cycles_used']} used), {res['input']['fit_samples']} slip samples fitted.",
-         f"Measurement chain: estimated centred smoothing window {res['input']['smoothing_window_samples']} "
-         f"samples; {res['input']['transition_guard_samples']} samples excluded each side of every stick/slip "
-         "transition; the model prediction is smoothed like the data.", "",
-         "## Criterion", "", res["criterion"] + ".", "",
-         "## Baseline (Eq. 11)", "",
-         f"Held-out RMSE {res['baseline']['heldout_rmse_nm']:.4g} N m (in-sample {res['baseline']['rmse_nm']:.4g}). "
-         "Parameters (speed in RPM inside the law, b0 in N m at 245 kN): "
-         + ", ".join(f"{k} = {v:.4g}" for k, v in res["baseline"]["params"].items()), "",
-         "## Causes", ""]
+    L = [
+        "# Diagnosis report",
+        "",
+        f"Input: `{res['input']['source']}` — {res['input']['samples']} samples, "
+        f"{res['input']['duration_s']:.1f} s at {res['input']['rate_hz']:.4g} Hz, {res['input']['cycles']} "
+        f"stick-slip cycles ({res['input']['cycles_used']} used), "
+        f"{res['input']['fit_samples']} slip samples fitted.",
+        f"Measurement chain: estimated centred smoothing window {res['input']['smoothing_window_samples']} "
+        f"samples; {res['input']['transition_guard_samples']} samples excluded each side of every stick/slip "
+        "transition; the model prediction is smoothed like the data.",
+        "",
+        "## Criterion",
+        "",
+        res["criterion"] + ".",
+        "",
+        "## Baseline (Eq. 11)",
+        "",
+        f"Held-out RMSE {res['baseline']['heldout_rmse_nm']:.4g} "
+        f"N m (in-sample {res['baseline']['rmse_nm']:.4g}). "
+        "Parameters (speed in RPM inside the law, b0 in N m at 245 kN): "
+        + ", ".join(f"{k} = {v:.4g}" for k, v in res["baseline"]["params"].items()),
+        "",
+        "## Causes",
+        "",
+    ]
     if res["findings"]:
         L += ["| cause | params | held-out RMSE before → after [N m] | gain | p |", "|---|---|---|---|---|"]
         for f in res["findings"]:
             ps = ", ".join(f"{k} = {v:.3g}" for k, v in f["params"].items() if v is not None)
-            L.append(f"| {f['cause']} | {ps} | {f['heldout_rmse_before_nm']:.4g} → {f['heldout_rmse_after_nm']:.4g} | "
-                     f"{f['gain_pct']:.1f} % | {f['statistic']['p_value']:.2g} |")
+            L.append(
+                f"| {f['cause']} | {ps} | {f['heldout_rmse_before_nm']:.4g} "
+                f"→ {f['heldout_rmse_after_nm']:.4g} | "
+                f"{f['gain_pct']:.1f} % | {f['statistic']['p_value']:.2g} |"
+            )
         L.append("")
         for f in res["findings"]:
             L.append(f"- **{f['cause']}**: {f['evidence']}.")
     else:
         L.append("No candidate cause is supported: **the baseline explains this record**.")
     L += ["", "Rejected:", ""] + [f"- **{r['cause']}**: {r['why']}" for r in res["rejected"]]
-    L += ["", "## Final model", "", f"`{res['final']['law']}`, held-out RMSE {res['final']['heldout_rmse_nm']:.4g} N m: "
-          + ", ".join(f"{k} = {v:.4g}" for k, v in res["final"]["params"].items() if v is not None), "",
-          "## Simulation level", ""]
+    L += [
+        "",
+        "## Final model",
+        "",
+        f"`{res['final']['law']}`, held-out RMSE {res['final']['heldout_rmse_nm']:.4g} N m: "
+        + ", ".join(f"{k} = {v:.4g}" for k, v in res["final"]["params"].items() if v is not None),
+        "",
+        "## Simulation level",
+        "",
+    ]
     sim = res.get("simulation")
     if sim:
-        L += ["| | stick-slip [Hz] | SS | bit speed mean / std / max [rad/s] | stick fraction |", "|---|---|---|---|---|"]
+        L += [
+            "| | stick-slip [Hz] | SS | bit speed mean / std / max [rad/s] | stick fraction |",
+            "|---|---|---|---|---|",
+        ]
         for k in ("measured", "baseline", "extended"):
             s = sim[k]
             f = s.get("stick_slip_hz")
-            L.append(f"| {k} | {('%.4f' % f) if f else 'none'} | {s.get('ss', float('nan')):.3f} | "
-                     f"{s.get('bit_speed_mean_rad_s', float('nan')):.3g} / {s.get('bit_speed_std_rad_s', float('nan')):.3g}"
-                     f" / {s.get('bit_speed_max_rad_s', float('nan')):.3g} | {s.get('stick_fraction', float('nan')):.3f} |")
+            L.append(
+                f"| {k} | {(f'{f:.4f}') if f else 'none'} | {s.get('ss', float('nan')):.3f} | "
+                f"{s.get('bit_speed_mean_rad_s', float('nan')):.3g} "
+                f"/ {s.get('bit_speed_std_rad_s', float('nan')):.3g}"
+                f" / {s.get('bit_speed_max_rad_s', float('nan')):.3g} "
+                f"| {s.get('stick_fraction', float('nan')):.3f} |"
+            )
         if sim.get("note"):
             L += ["", sim["note"] + "."]
     else:
@@ -154,9 +189,18 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
     L += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in files]
     if res.get("notes"):
         L += ["", "## Notes", ""] + [f"- {n}" for n in res["notes"]]
-    L += ["", "<details><summary>JSON</summary>", "", "```json",
-          json.dumps({k: v for k, v in res.items() if k != "selection_rounds"}, indent=1, default=lambda o: None),
-          "```", "</details>", ""]
+    L += [
+        "",
+        "<details><summary>JSON</summary>",
+        "",
+        "```json",
+        json.dumps(
+            {k: v for k, v in res.items() if k != "selection_rounds"}, indent=1, default=lambda o: None
+        ),
+        "```",
+        "</details>",
+        "",
+    ]
     p = out / "report.md"
     p.write_text("\n".join(L))
     files.append(p)

@@ -33,9 +33,14 @@ from .io import Record
 __all__ = ["EFFECTS", "Synthetic", "block_average", "centred_smooth", "generate", "write_csv"]
 
 EFFECTS = ("none", "shape", "hysteresis", "shape+hysteresis", "sensor_lag", "rock_variability")
-CAUSES_OF = {"none": [], "shape": ["shape"], "hysteresis": ["hysteresis"],
-             "shape+hysteresis": ["shape", "hysteresis"], "sensor_lag": ["sensor_lag"],
-             "rock_variability": ["rock_variability"]}
+CAUSES_OF = {
+    "none": [],
+    "shape": ["shape"],
+    "hysteresis": ["hysteresis"],
+    "shape+hysteresis": ["shape", "hysteresis"],
+    "sensor_lag": ["sensor_lag"],
+    "rock_variability": ["rock_variability"],
+}
 DT_S = 5e-4
 OUT_RATE_HZ = 50.0
 
@@ -73,14 +78,6 @@ def centred_smooth(x: np.ndarray, window: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def _first_order_lag(x: np.ndarray, tau_s: float, dt: float) -> np.ndarray:
-    from scipy.signal import lfilter
-
-    a = np.exp(-dt / tau_s)
-    y, _ = lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])
-    return y
-
-
 def _draw_law(effect: str, rng: np.random.Generator) -> tuple[BitRockLaw, dict[str, float]]:
     b0 = float(rng.uniform(2800.0, 4000.0))
     truth: dict[str, float] = {"b0": b0}
@@ -105,42 +102,68 @@ def _draw_law(effect: str, rng: np.random.Generator) -> tuple[BitRockLaw, dict[s
     return ReversibleLaw(b0=b0, b2=b2, b3=b3), truth
 
 
-def _simulate(rom, law: BitRockLaw, omega: float, wob: float, warmup_s: float, duration_s: float,
-              top_drive, b0_factors: np.ndarray | None) -> tuple[np.ndarray, ...]:
+def _simulate(
+    rom,
+    law: BitRockLaw,
+    omega: float,
+    wob: float,
+    warmup_s: float,
+    duration_s: float,
+    top_drive,
+    b0_factors: np.ndarray | None,
+    tau_s: float | None,
+    block: int,
+) -> tuple[np.ndarray, ...]:
+    """Simulate and block-average on the fly (memory ~ output size): t, w, T (lagged), top speed, b0 used."""
+    from scipy.signal import lfilter
+
     sim = Simulator(rom, law, dt=DT_S, top_drive=top_drive)
     sim.reset(0.0, wob)  # start-up from rest: the bit sticks first, then the stick-slip limit cycle
     sim.set_setpoints(omega_set_rad_s=omega)
-    sim.advance(int(round(warmup_s / DT_S)))
-    chunk = int(round(0.1 / DT_S))
-    n_chunks = int(np.ceil(duration_s / 0.1))
-    out = []
+    sim.advance(round(warmup_s / DT_S))
+    chunk = 5 * block  # 0.1 s at 50 Hz output
+    n_chunks = int(np.ceil(duration_s / (chunk * DT_S)))
+    outs: list[list[np.ndarray]] = [[], [], [], []]
     armed = False
     k = 0
-    used = [1.0 if b0_factors is None else 1.0]
+    used = [1.0]
+    zi = None
+    alpha = np.exp(-DT_S / tau_s) if tau_s else 0.0
     for _ in range(n_chunks):
         tr = sim.advance(chunk, record_every=1)
-        out.append(tr)
+        w = tr.bit_speed_rad_s[:, 0]
+        T = tr.bit_torque_nm[:, 0]
+        if tau_s:  # first-order torque-sensor lag at the simulator's rate, state carried over
+            if zi is None:
+                zi = [alpha * T[0]]
+            T, zi = lfilter([1.0 - alpha], [1.0, -alpha], T, zi=zi)
+        for o, x in zip(outs, (tr.time_s[:, 0], w, T, tr.top_speed_rad_s[:, 0])):
+            o.append(block_average(x, block))
         if b0_factors is not None:
-            w = tr.bit_speed_rad_s[:, 0]
             # Schmitt trigger as in analysis.stick_onsets: new rock at each stick onset
             if armed and (w < 0.05 * omega).any():
                 k += 1
                 sim.set_law(type(law)(**{**law.params(), "b0": law.b0 * b0_factors[k % b0_factors.size]}))
                 used.append(float(b0_factors[k % b0_factors.size]))
                 armed = False
-            if (w > 0.5 * omega).any() and not (w[-chunk // 4:] < 0.05 * omega).any():
+            if (w > 0.5 * omega).any() and not (w[-chunk // 4 :] < 0.05 * omega).any():
                 armed = True
     if not sim.ok.all():
         raise RuntimeError(f"synthetic simulation failed (status {sim.status})")
-    t = np.concatenate([o.time_s[:, 0] for o in out])
-    return (t - t[0], np.concatenate([o.bit_speed_rad_s[:, 0] for o in out]),
-            np.concatenate([o.bit_torque_nm[:, 0] for o in out]),
-            np.concatenate([o.top_speed_rad_s[:, 0] for o in out]), np.asarray(used))
+    t, w, T, top = (np.concatenate(o) for o in outs)
+    return t - t[0], w, T, top, np.asarray(used)
 
 
-def generate(seed: int, effect: str | None = None, duration_s: float = 110.0, warmup_s: float = 40.0,
-             noise_frac: float = 0.01, speed_noise_rad_s: float = 0.03, window: int | None = None,
-             string_config: str | Path | None = None) -> Synthetic:
+def generate(
+    seed: int,
+    effect: str | None = None,
+    duration_s: float = 110.0,
+    warmup_s: float = 40.0,
+    noise_frac: float = 0.01,
+    speed_noise_rad_s: float = 0.03,
+    window: int | None = None,
+    string_config: str | Path | None = None,
+) -> Synthetic:
     """Generate a record with a hidden ``effect`` (drawn from EFFECTS when None) for ``seed``."""
     rng = np.random.default_rng(seed)
     if effect is None:
@@ -151,6 +174,7 @@ def generate(seed: int, effect: str | None = None, duration_s: float = 110.0, wa
     rom = build_rom(cfg)
     if window is None:
         window = int(rng.choice([1, 3, 5, 7]))
+    k_block = round(1.0 / (OUT_RATE_HZ * DT_S))
     for _attempt in range(40):
         law, truth = _draw_law(effect, rng)
         rpm = float(rng.uniform(60.0, 110.0))
@@ -162,7 +186,10 @@ def generate(seed: int, effect: str | None = None, duration_s: float = 110.0, wa
             s = np.sqrt(np.log1p(cv**2))
             factors = np.exp(rng.normal(-0.5 * s * s, s, 400))
             truth["b0_cv"] = cv
-        t, w, T, top, used = _simulate(rom, law, omega, wob, warmup_s, duration_s, cfg.top_drive, factors)
+        tau = float(rng.uniform(0.05, 0.25)) if effect == "sensor_lag" else None
+        t, w, T, top, used = _simulate(
+            rom, law, omega, wob, warmup_s, duration_s, cfg.top_drive, factors, tau, k_block
+        )
         on = stick_onsets(w, omega)
         if on.size >= 10 and np.mean(np.abs(w) < 0.01 * omega) > 0.02:
             break
@@ -172,17 +199,20 @@ def generate(seed: int, effect: str | None = None, duration_s: float = 110.0, wa
         # realised spread over the complete cycles of the record (first and last partial ones dropped)
         f_used = used[1:-1] if used.size > 3 else used
         truth["b0_cv_realised"] = float(np.std(f_used, ddof=1) / np.mean(f_used))
-    if effect == "sensor_lag":
-        tau = float(rng.uniform(0.05, 0.25))
+    if tau is not None:
         truth["tau_s"] = tau
-        T = _first_order_lag(T, tau, DT_S)
-    k = int(round(1.0 / (OUT_RATE_HZ * DT_S)))
-    tb = block_average(t, k)
-    wb = block_average(w, k) + rng.normal(0.0, speed_noise_rad_s, tb.size)
-    Tb = block_average(T, k) + rng.normal(0.0, noise_frac * law.b0 * wob / law.wob_ref_n, tb.size)
-    topb = block_average(top, k)
-    rec = Record(tb - tb[0], centred_smooth(wb, window), centred_smooth(Tb, window), topb,
-                 np.full(tb.size, wob), source=f"synthetic(seed={seed}, effect={effect})")
+    tb = t
+    wb = w + rng.normal(0.0, speed_noise_rad_s, tb.size)
+    Tb = T + rng.normal(0.0, noise_frac * law.b0 * wob / law.wob_ref_n, tb.size)
+    topb = top
+    rec = Record(
+        tb - tb[0],
+        centred_smooth(wb, window),
+        centred_smooth(Tb, window),
+        topb,
+        np.full(tb.size, wob),
+        source=f"synthetic(seed={seed}, effect={effect})",
+    )
     return Synthetic(rec, effect, list(CAUSES_OF[effect]), law, truth, rpm, wob, window)
 
 

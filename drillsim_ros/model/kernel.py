@@ -24,6 +24,7 @@ acceleration <-> H algebraic loop of Eq. 13 consistently within the step.
 from __future__ import annotations
 
 import math
+import types
 
 import numba
 import numpy as np
@@ -295,6 +296,15 @@ def _advance(q, v, s, status, stats, kk, dd, phib, phit, r, romc, p, dt, n_steps
         stats[ip, ST_SOLVER_ITERATIONS] = n_it
 
 
+def _renamed(fn, name: str):
+    """Copy of ``fn`` under another name. numba's on-disk cache is keyed by the function's
+    qualified name and ignores the ``parallel`` flag, so the two compilations need two names."""
+    f = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    f.__qualname__ = name
+    return f
+
+
 # One source, two compilations: serial (low call overhead, for P = 1) and multi-threaded.
-advance_serial = numba.njit(cache=True, nogil=True)(_advance)
-advance_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_advance)
+advance_serial = numba.njit(cache=True, nogil=True)(_renamed(_advance, "_advance_serial"))
+advance_parallel = numba.njit(cache=True, nogil=True, parallel=True)(
+    _renamed(_advance, "_advance_parallel"))

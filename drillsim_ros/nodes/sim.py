@@ -159,7 +159,6 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
             self._build_templates()
             self._matched: set = set()
             self._matched_at = -math.inf
-            self._lock = threading.Lock()
 
             self.recorder = None
             if get["record"]:
@@ -191,8 +190,8 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
                 try:
                     self.declare_parameter(name, p.default, d)
                 except Exception as exc:  # InvalidParameterTypeException / ...ValueException
-                    hint = " (write floats with a decimal point, e.g. 0.0)" if isinstance(p.default, float) \
-                        else ""
+                    hint = " (write floats with a decimal point, e.g. 0.0)" \
+                        if isinstance(p.default, float) and "type" in str(exc) else ""
                     raise ValueError(f"parameter {name}: {exc}{hint}") from None
 
         def _coerce_int_override(self, name: str, default: Any) -> None:
@@ -223,7 +222,7 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
             if changes:
                 try:
                     from dataclasses import replace
-                    replace(self.session.cfg, **changes).validate()
+                    replace(self.session.cfg, **changes).validate(initial=False)
                 except ValueError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
                 self.runner.call_soon(lambda: self.session.reconfigure(**changes))
@@ -386,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             node = SimNode()
-        except (ValueError, ConfigError) as exc:
+        except (ValueError, ConfigError, OSError) as exc:  # bad parameter / string file / record path
             print(f"sim: {exc}", file=sys.stderr)
             return 2
         from rclpy.executors import SingleThreadedExecutor

@@ -18,8 +18,8 @@ every chunk), kept in two monotonic deques (O(1) amortised per chunk).
 Numerical health. If the kernel reports status != OK after a chunk (non-finite state, runaway, no
 root; see ``Simulator.status``), or any output is non-finite, the chunk's outputs are discarded
 (nothing is published), the failure is counted and kept for diagnostics (level ERROR for
-``error_hold_s`` of sim time), and the state is reset to the paper's initial condition (Eq. 3, 6,
-10: string untwisted, every node turning with the top drive) at the *current* setpoints. Sim time
+``error_hold_s`` of sim time), and the state is reset to the paper's initial condition (Eq. 6, 10:
+string untwisted and at rest, top drive at the speed setpoint) at the *current* setpoints. Sim time
 keeps running (the step counter is not reset) and the top-drive angle continues from its last good
 value, so ``/clock`` stays monotonic; the severity window and stick/slip state restart.
 """
@@ -64,8 +64,11 @@ class SessionConfig:
     rearm_fraction: float = 0.5              # a new stick counts once the bit exceeded this fraction
     error_hold_s: float = 5.0                # ERROR stays on diagnostics this long after a failure
 
-    def validate(self) -> None:
-        """Raise ValueError with a message naming the field if anything is inconsistent."""
+    def validate(self, initial: bool = True) -> None:
+        """Raise ValueError with a message naming the field if anything is inconsistent.
+
+        ``initial`` = False skips the check of the initial setpoints against the limits (used for
+        run-time changes, when the initial values no longer matter)."""
         if self.model not in ("reversible", "hysteretic"):
             raise ValueError(f"model must be 'reversible' or 'hysteretic', got {self.model!r}")
         make_law(self.model, beta1=self.beta1, beta2=self.beta2)  # raises on bad beta1/beta2
@@ -80,6 +83,8 @@ class SessionConfig:
             raise ValueError("need min_speed_setpoint_rad_s <= max_speed_setpoint_rad_s")
         if not 0.0 < self.stick_fraction < self.rearm_fraction:
             raise ValueError("need 0 < stick_fraction < rearm_fraction")
+        if not initial:
+            return
         if (r := _speed_problem(self.initial_speed_rad_s, self)) is not None:
             raise ValueError(f"initial_speed_rad_s: {r}")
         if (r := _wob_problem(self.initial_wob_n, self)) is not None:
@@ -207,7 +212,7 @@ class RigSession:
         self.dt_s = DT_PAPER_S
         self.speed_setpoint_rad_s = float(cfg.initial_speed_rad_s)
         self.wob_setpoint_n = float(cfg.initial_wob_n)
-        self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 3, 6, 10
+        self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 6, 10 (Simulator.reset)
         self.sim.advance(0)  # load/compile the kernel now, not in the paced loop
         self._phi_bt = np.ascontiguousarray(np.stack([self.rom.phi_bit, self.rom.phi_top]))  # (2, m)
         self.steps = 0                 # total steps since start (never reset)
@@ -230,7 +235,7 @@ class RigSession:
     def reconfigure(self, **changes: object) -> None:
         """Apply new limits / window / law parameters (validated; the state is kept)."""
         new = replace(self.cfg, **changes)
-        new.validate()
+        new.validate(initial=False)
         if (new.model, new.beta1, new.beta2) != (self.cfg.model, self.cfg.beta1, self.cfg.beta2):
             self.sim.set_law(make_law(new.model, new.beta1, new.beta2))
         if new.ss_window_s != self.cfg.ss_window_s:
@@ -360,7 +365,7 @@ class RigSession:
         self.health.last_error_time_ns = self.time_ns
         last = self.last_sample
         self._angle_offset = last.top_angle_rad if last is not None else self._angle_offset
-        self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 3, 6, 10
+        self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 6, 10 (Simulator.reset)
         self.window.clear()
         self._armed = False
         self._last_stick_ns = -1

@@ -1,8 +1,24 @@
-"""Stability sweep (paper Sec. 4): grid parsing, batched engine, executors, output files."""
+"""Stability sweep (paper Sec. 4): grid parsing, batched engine, executors, output files.
 
-from .engine import MODELS, ChunkResult, SweepCancelled, SweepSpec, run_chunk
-from .executors import StabilityMap, run_map
-from .grid import GridError, parse_axis
+Exports are resolved lazily (PEP 562) so that ``drillsim_ros.sweep.worker`` can be imported by a
+fresh pool worker without pulling in numpy/numba first.
+"""
 
-__all__ = ["MODELS", "ChunkResult", "GridError", "StabilityMap", "SweepCancelled", "SweepSpec",
-           "parse_axis", "run_chunk", "run_map"]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "MODELS": "engine", "ChunkResult": "engine", "SweepCancelled": "engine", "SweepSpec": "engine",
+    "run_chunk": "engine", "StabilityMap": "executors", "run_map": "executors", "GridError": "grid",
+    "parse_axis": "grid",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import worker
 from .engine import ChunkResult, SweepCancelled, SweepSpec, run_chunk, unsettled_mask
 
 __all__ = ["EXECUTORS", "StabilityMap", "default_workers", "plan_chunks", "run_map"]
@@ -86,23 +87,9 @@ def plan_chunks(n_points: int, workers: int, chunk_size: int | None = None) -> l
     return [slice(i, min(i + chunk_size, n_points)) for i in range(0, n_points, chunk_size)]
 
 
-# -- process-pool worker side ---------------------------------------------------------------------
-_worker_cancel = None
-
-
-def _init_worker(cancel_event, nice: int) -> None:
-    global _worker_cancel
-    _worker_cancel = cancel_event
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:  # pragma: no cover
-            pass
-
-
+# -- process-pool worker side (set-up in .worker, which imports nothing heavy) --------------------
 def _worker_run(spec: SweepSpec, rpm: np.ndarray, wob: np.ndarray) -> ChunkResult:
-    ev = _worker_cancel
-    return run_chunk(spec, rpm, wob, cancel=(ev.is_set if ev is not None else None))
+    return run_chunk(spec, rpm, wob, cancel=worker.cancelled)
 
 
 def _dask_run(spec: SweepSpec, rpm: np.ndarray, wob: np.ndarray) -> ChunkResult:
@@ -164,7 +151,7 @@ def run_map(spec: SweepSpec, rpm: np.ndarray, wob_kn: np.ndarray, *, executor: s
         ev = ctx.Event()
         workers = min(workers, len(chunks))
         pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                      initializer=_init_worker, initargs=(ev, nice))
+                                      initializer=worker.init_worker, initargs=(ev, nice))
         try:
             futs = {pool.submit(_worker_run, spec, rf[sl], wf[sl]): sl for sl in chunks}
             _drain(futs, collect, cancel, on_cancel=ev.set)

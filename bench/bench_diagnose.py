@@ -1,0 +1,79 @@
+"""Benchmark: diagnose one hour of 50 Hz data (target < 60 s on this machine).
+
+    python bench/bench_diagnose.py [--effect hysteresis] [--duration-s 3600] [--seed 0]
+
+Generates the record with the test generator (project Simulator + 50 Hz chain; generation is not
+timed), writes and reads it as CSV (timed separately), then times ``diagnose`` (fit level +
+simulation level of the whole hour). Prints the figures and the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from drillsim_ros.diagnosis import DiagnoseOptions, diagnose, load_csv
+from drillsim_ros.diagnosis.synthetic import generate, write_csv
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--effect", default="hysteresis")
+    ap.add_argument("--duration-s", type=float, default=3600.0)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    # warm the numba caches (compilation is not part of the figure)
+    diagnose(generate(args.seed, args.effect).record)
+    t0 = time.perf_counter()
+    syn = generate(args.seed, args.effect, duration_s=args.duration_s)
+    t_gen = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        p = write_csv(syn.record, Path(tmp) / "hour.csv")
+        t0 = time.perf_counter()
+        rec = load_csv(p)
+        t_csv = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fit_only = diagnose(rec, DiagnoseOptions(simulate=False))
+    t_fit = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    full = diagnose(rec)
+    t_full = time.perf_counter() - t0
+    r = full.result
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, {platform.system()} {platform.release()}"
+    )
+    print("note: shared machine (other jobs may run): figures are noisy")
+    print(
+        f"record: {rec.n} samples, {rec.duration_s:.0f} s at "
+        f"{rec.rate_hz:.0f} Hz, {r['input']['cycles']} cycles "
+        f"({r['input']['cycles_used']} used for selection), hidden effect {syn.effect}"
+    )
+    print(f"generation (not timed target): {t_gen:.1f} s; CSV read + validation: {t_csv:.2f} s")
+    print(f"diagnose, fit level only:           {t_fit:.1f} s")
+    print(
+        f"diagnose, fit + simulation (1 h x 2 laws): {t_full:.1f} s   (target < 60 s incl. CSV read: "
+        f"{t_full + t_csv:.1f} s)"
+    )
+    print(f"found causes {r['causes']} (hidden {syn.causes}); fit-only run found {fit_only.result['causes']}")
+    sim = r.get("simulation")
+    if sim:
+        print(
+            "stick-slip Hz: measured {:.4f}, baseline {}, extended {}".format(
+                sim["measured"]["stick_slip_hz"],
+                sim["baseline"]["stick_slip_hz"],
+                sim["extended"]["stick_slip_hz"],
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
