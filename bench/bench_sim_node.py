@@ -79,7 +79,7 @@ class Client:
     """rclpy client node spinning in a thread; keeps raw /joint_states (recv time, CDR bytes) so the
     client's own cost per message stays small (decoded after the run)."""
 
-    def __init__(self, joints: bool = True) -> None:
+    def __init__(self, joints: bool = True, echo: bool = False) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -94,11 +94,29 @@ class Client:
         if joints:
             self.node.create_subscription(JointState, "/joint_states", self._on_js, state, raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self.sent: list[float] = []
+        if echo:  # in-process echo (same executor): one process less on the shared cores
+            from rclpy.qos import DurabilityPolicy
+            from std_msgs.msg import Float64
+
+            from drillsim_ros.runtime.cdr import float64_cdr
+
+            self._f64 = float64_cdr
+            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.pub = self.node.create_publisher(Float64, "/top_drive/speed_setpoint", latched)
+            self.node.create_subscription(Float64, "/top_drive/torque", self._on_torque, state, raw=True)
         self.ex = SingleThreadedExecutor()
         self.ex.add_node(self.node)
         self._stop = False
         self.th = threading.Thread(target=self._spin, daemon=True)
         self.th.start()
+
+    def _on_torque(self, _data: bytes) -> None:
+        seq = len(self.sent)
+        payload = self._f64(W0 + ECHO_STEP * (seq % ECHO_MOD))
+        self.sent.append(time.monotonic())
+        self.pub.publish(payload)
 
     def _spin(self) -> None:
         while not self._stop:
@@ -232,30 +250,35 @@ def run_afap(rate_hz: float, duration_s: float) -> dict:
             "cpu_s": c}
 
 
-def run_latency(duration_s: float) -> dict:
+def run_latency(duration_s: float, echo_in_process: bool) -> dict:
     from drillsim_ros.model import load_string_config
 
     td = load_string_config(None).top_drive
     proc = start_sim("publish_rate_hz:=2000.0", "real_time_factor:=1.0")
-    cl = Client()
+    cl = Client(echo=echo_in_process)
     out = Path(f"/tmp/bench_echo_{os.getpid()}.npy")
     echo = None
     try:
         cl.wait_data()
-        echo = subprocess.Popen([sys.executable, __file__, "--role", "echo", "--duration",
-                                 str(duration_s + 4.0), "--out", str(out)], cwd=REPO)
-        time.sleep(3.0)                        # echo process up and matched
+        if not echo_in_process:
+            echo = subprocess.Popen([sys.executable, __file__, "--role", "echo", "--duration",
+                                     str(duration_s + 4.0), "--out", str(out)], cwd=REPO)
+        time.sleep(3.0)                        # echo up and matched
         cl.recording = True
         time.sleep(duration_s)
         cl.recording = False
-        echo.wait(60)
+        if echo is not None:
+            echo.wait(60)
     finally:
         cl.close()
         stop_sim(proc)
         if echo is not None and echo.poll() is None:
             echo.kill()
-    sent = np.load(out)
-    out.unlink(missing_ok=True)
+    if echo_in_process:
+        sent = np.array(cl.sent)
+    else:
+        sent = np.load(out)
+        out.unlink(missing_ok=True)
     js = cl.joints()
     lat = []
     seen = -1
@@ -292,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--afap-duration", type=float, default=10.0, help="seconds per as-fast-as-possible run")
     ap.add_argument("--record", action="store_true", help="also run rt_2000 with MCAP recording on")
     ap.add_argument("--only", nargs="*", default=None,
-                    help="subset of: rt_100 rt_2000 afap latency rt_2000_rec")
+                    help="subset of: rt_100 rt_2000 afap latency latency_proc rt_2000_rec "
+                         "(latency: echo in the client process; latency_proc: echo in its own process)")
     ap.add_argument("--role", default="main", choices=("main", "echo"), help=argparse.SUPPRESS)
     ap.add_argument("--out", default="", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -326,9 +350,9 @@ def main(argv: list[str] | None = None) -> int:
                     r = run_afap(rate, args.afap_duration)
                     print(f"afap_{int(rate):<7d} RTF mean {r['rtf_mean']:.1f} (min {r['rtf_min']:.1f}) "
                           f"at publish_rate_hz {rate:g}", flush=True)
-            elif name == "latency":
-                r = run_latency(args.duration)
-                print(f"latency      closed loop p50 {r['p50_ms']:.3f} ms p99 {r['p99_ms']:.3f} ms max "
+            elif name in ("latency", "latency_proc"):
+                r = run_latency(args.duration, echo_in_process=name == "latency")
+                print(f"{name:12s} closed loop p50 {r['p50_ms']:.3f} ms p99 {r['p99_ms']:.3f} ms max "
                       f"{r['max_ms']:.2f} ms ({r['matched']} of {r['echoed']} echoed setpoints matched) | "
                       f"client /joint_states receive lag p50 {r['rx_lag_p50_ms']:.3f} ms p99 "
                       f"{r['rx_lag_p99_ms']:.3f} ms",

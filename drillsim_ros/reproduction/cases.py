@@ -178,16 +178,14 @@ def implied_hysteresis(run: RunResult, law: BitRockLaw, wob_n: float = FIG11_WOB
             "slip_alternating_fraction": float(np.mean(d2[slip[1:-1]] > 200.0))}
 
 
-def stability_map(cfg: StringConfig, law: BitRockLaw, rpm: np.ndarray, wob_kn: np.ndarray,
-                  scheme: str = "implicit", sim_time_s: float = SIM_TIME_S,
+def stability_map(law: BitRockLaw, rpm: np.ndarray, wob_kn: np.ndarray,
+                  string_config: str | None = None, sim_time_s: float = SIM_TIME_S,
                   settle_s: float = 100.0) -> np.ndarray:
-    """SS on the (rpm x wob) grid, shape (len(rpm), len(wob_kn)); NaN where a point failed."""
-    rr, ww = np.meshgrid(rpm, wob_kn, indexing="ij")
-    sim = Simulator(build_rom(cfg), law, scheme=scheme, top_drive=cfg.top_drive, n_points=rr.size)
-    sim.reset(rpm_to_rad_s(rr.ravel()), ww.ravel() * 1e3)
-    sim.advance(round(settle_s / sim.dt))
-    sim.reset_stats()
-    sim.advance(round((sim_time_s - settle_s) / sim.dt))
-    ss = np.where(sim.ok, sim.severity(), np.nan)
-    return ss.reshape(rr.shape)
+    """SS on the (rpm x wob) grid by the project's sweep engine, shape (len(rpm), len(wob_kn))."""
+    from ..sweep.engine import SweepSpec
+    from ..sweep.executors import run_map
 
+    spec = SweepSpec(model="hysteretic" if law.is_hysteretic else "reversible", beta1=law.beta1,
+                     beta2=law.beta2, sim_time_s=sim_time_s, settle_time_s=settle_s,
+                     string_config=string_config)
+    return run_map(spec, rpm, wob_kn).ss

@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         maps = {}
         for key, law in cases.MODELS.items():
             _log(f"SS map {key} ({rpm.size} x {wob_kn.size} points, 150 s)")
-            maps[key] = cases.stability_map(cfg, law, rpm, wob_kn)
+            maps[key] = cases.stability_map(
+                law, rpm, wob_kn, str(args.string_config) if args.string_config else None)
         res["maps"] = (rpm, wob_kn, maps)
         figures.ss_maps(maps, rpm, wob_kn, figdir / "ss_maps.png")
 
