@@ -79,7 +79,7 @@ class Client:
     """rclpy client node spinning in a thread; keeps raw /joint_states (recv time, CDR bytes) so the
     client's own cost per message stays small (decoded after the run)."""
 
-    def __init__(self, joints: bool = True, echo: bool = False) -> None:
+    def __init__(self, joints: bool = True, echo: str = "", depth: int = 1000) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -87,7 +87,7 @@ class Client:
         from sensor_msgs.msg import JointState
 
         self.node = rclpy.create_node(f"bench_client_{os.getpid()}")
-        state = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        state = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
         self.raw: list[tuple[float, bytes]] = []
         self.diag: list[dict[str, str]] = []
         self.recording = False
@@ -95,6 +95,7 @@ class Client:
             self.node.create_subscription(JointState, "/joint_states", self._on_js, state, raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
         self.sent: list[float] = []
+        self.echo_on_js = echo == "joint_states"
         if echo:  # in-process echo (same executor): one process less on the shared cores
             from rclpy.qos import DurabilityPolicy
             from std_msgs.msg import Float64
@@ -105,8 +106,14 @@ class Client:
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.pub = self.node.create_publisher(Float64, "/top_drive/speed_setpoint", latched)
-            self.node.create_subscription(Float64, "/top_drive/torque", self._on_torque, state, raw=True)
-        self.ex = SingleThreadedExecutor()
+            if echo == "torque":
+                self.node.create_subscription(Float64, "/top_drive/torque", self._on_torque, state,
+                                              raw=True)
+        try:   # the C++ events executor costs much less per message than the Python one
+            from rclpy.experimental import EventsExecutor
+            self.ex = EventsExecutor()
+        except (ImportError, AttributeError):
+            self.ex = SingleThreadedExecutor()
         self.ex.add_node(self.node)
         self._stop = False
         self.th = threading.Thread(target=self._spin, daemon=True)
@@ -125,6 +132,8 @@ class Client:
     def _on_js(self, data: bytes) -> None:
         if self.recording:
             self.raw.append((time.monotonic(), data))
+        if self.echo_on_js:
+            self._on_torque(data)
 
     def _on_diag(self, m) -> None:
         for st in m.status:
@@ -250,12 +259,18 @@ def run_afap(rate_hz: float, duration_s: float) -> dict:
             "cpu_s": c}
 
 
-def run_latency(duration_s: float, echo_in_process: bool) -> dict:
+def run_latency(duration_s: float, echo: str) -> dict:
+    """``echo``: 'torque' (client echoes on /top_drive/torque), 'joint_states' (echoes on
+    /joint_states, whose effort[0] is the same surface torque sample: one subscription less), or
+    'process' (a separate process echoes on /top_drive/torque)."""
+    echo_in_process = echo != "process"
     from drillsim_ros.model import load_string_config
 
     td = load_string_config(None).top_drive
     proc = start_sim("publish_rate_hz:=2000.0", "real_time_factor:=1.0")
-    cl = Client(echo=echo_in_process)
+    # shallow reader queues: a client that falls behind skips to fresh data instead of measuring
+    # its own growing backlog
+    cl = Client(echo=echo if echo_in_process else "", depth=10)
     out = Path(f"/tmp/bench_echo_{os.getpid()}.npy")
     echo = None
     try:
@@ -265,7 +280,9 @@ def run_latency(duration_s: float, echo_in_process: bool) -> dict:
                                      str(duration_s + 4.0), "--out", str(out)], cwd=REPO)
         time.sleep(3.0)                        # echo up and matched
         cl.recording = True
+        c0, w0 = cpu_seconds(proc.pid), time.monotonic()
         time.sleep(duration_s)
+        cpu = 100.0 * (cpu_seconds(proc.pid) - c0) / (time.monotonic() - w0)
         cl.recording = False
         if echo is not None:
             echo.wait(60)
@@ -304,9 +321,15 @@ def run_latency(duration_s: float, echo_in_process: bool) -> dict:
     # the client's own receive lag: arrival time vs sim stamp, relative to the best case
     rl = js[:, 0] - js[:, 1] * 1e-9
     rl = (rl - rl.min()) * 1e3
+    d = cl.diag[-1] if cl.diag else {}
     return {"echoed": len(sent), "matched": len(lat), "p50_ms": pct(lat, 50), "p99_ms": pct(lat, 99),
+            "p90_ms": pct(lat, 90), "cpu_pct": cpu, "overruns": d.get("overruns", "?"),
+            "catchup_drops": d.get("catchup_drops", "?"),
             "max_ms": float(lat.max()) if len(lat) else float("nan"),
             "rx_lag_p50_ms": pct(rl, 50), "rx_lag_p99_ms": pct(rl, 99)}
+
+
+LATENCY_MODES = {"latency": "torque", "latency_js": "joint_states", "latency_proc": "process"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -315,8 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--afap-duration", type=float, default=10.0, help="seconds per as-fast-as-possible run")
     ap.add_argument("--record", action="store_true", help="also run rt_2000 with MCAP recording on")
     ap.add_argument("--only", nargs="*", default=None,
-                    help="subset of: rt_100 rt_2000 afap latency latency_proc rt_2000_rec "
-                         "(latency: echo in the client process; latency_proc: echo in its own process)")
+                    help="subset of: rt_100 rt_2000 afap latency latency_js latency_proc rt_2000_rec "
+                         "(latency: client echoes on /top_drive/torque; latency_js: on /joint_states; "
+                         "latency_proc: a separate echo process)")
     ap.add_argument("--role", default="main", choices=("main", "echo"), help=argparse.SUPPRESS)
     ap.add_argument("--out", default="", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -329,7 +353,8 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
 
     rclpy.init()
-    todo = args.only or ["rt_100", "rt_2000", "afap", "latency"] + (["rt_2000_rec"] if args.record else [])
+    todo = args.only or ["rt_100", "rt_2000", "afap", "latency", "latency_js"] + (
+        ["rt_2000_rec"] if args.record else [])
     print(f"machine: {machine()}")
     print(f"duration {args.duration:g} s per real-time scenario; ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']}")
     try:
@@ -350,12 +375,15 @@ def main(argv: list[str] | None = None) -> int:
                     r = run_afap(rate, args.afap_duration)
                     print(f"afap_{int(rate):<7d} RTF mean {r['rtf_mean']:.1f} (min {r['rtf_min']:.1f}) "
                           f"at publish_rate_hz {rate:g}", flush=True)
-            elif name in ("latency", "latency_proc"):
-                r = run_latency(args.duration, echo_in_process=name == "latency")
-                print(f"{name:12s} closed loop p50 {r['p50_ms']:.3f} ms p99 {r['p99_ms']:.3f} ms max "
+            elif name in LATENCY_MODES:
+                r = run_latency(args.duration, LATENCY_MODES[name])
+                print(f"{name:12s} closed loop p50 {r['p50_ms']:.3f} ms p90 {r['p90_ms']:.3f} ms p99 "
+                      f"{r['p99_ms']:.3f} ms max "
                       f"{r['max_ms']:.2f} ms ({r['matched']} of {r['echoed']} echoed setpoints matched) | "
                       f"client /joint_states receive lag p50 {r['rx_lag_p50_ms']:.3f} ms p99 "
-                      f"{r['rx_lag_p99_ms']:.3f} ms",
+                      f"{r['rx_lag_p99_ms']:.3f} ms | sim CPU {r['cpu_pct']:.1f} %, overruns "
+                      f"{r['overruns']}, catch-up drops "
+                      f"{r['catchup_drops']}",
                       flush=True)
             else:
                 print(f"unknown scenario {name}", file=sys.stderr)

@@ -42,6 +42,15 @@ def ctx():
     rclpy.shutdown(context=c)
 
 
+def _executor(ctx: Context):
+    """The C++ events executor keeps up with 2 kHz streams far better than the Python one."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=ctx)
+    except (ImportError, AttributeError):
+        return SingleThreadedExecutor(context=ctx)
+
+
 class Probe:
     """Test-side node: records the sim's topics (with receive time) and publishes setpoints."""
 
@@ -56,7 +65,7 @@ class Probe:
         self.subs.append(self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10))
         self.pub_speed = self.node.create_publisher(Float64, "/top_drive/speed_setpoint", LATCHED)
         self.pub_wob = self.node.create_publisher(Float64, "/wob_setpoint", LATCHED)
-        self.ex = SingleThreadedExecutor(context=ctx)
+        self.ex = _executor(ctx)
         self.ex.add_node(self.node)
         self._stop = False
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -216,14 +225,22 @@ def test_stable_setpoints_bad_inputs_and_sigint_recording(start_exe, make_probe,
     bag = tmp_path / "session.mcap"
     proc = start_exe("sim", "--ros-args", "-p", "real_time_factor:=20.0", "-p", "ss_window_s:=5.0",
                      "-p", "publish_rate_hz:=20.0", "-p", f"record:={bag}")
-    assert wait_for(lambda: probe.sim_time() >= 140.0, 60.0), Path(proc.log_path).read_text()
+    assert wait_for(lambda: probe.n("/joint_states") > 0, 60.0), Path(proc.log_path).read_text()
+
+    def t_applied() -> float:   # sim time at which the top drive started to follow the setpoint
+        t, vel, _, _ = probe.joints()
+        moved = np.nonzero(vel[:, 0] > OMEGA_PAPER + 1e-6)[0]
+        return t[moved[0]] if len(moved) else math.inf
+    assert wait_for(lambda: math.isfinite(t_applied()), 30.0), "setpoint never applied"
+    t_set = t_applied()
+    assert wait_for(lambda: probe.sim_time() >= t_set + 110.0, 60.0)
     t, vel, eff, _ = probe.joints()
     last = t > t[-1] - 5.0
     assert vel[last, 1].mean() == pytest.approx(omega, rel=0.01)   # bit turns with the surface
     assert np.all(np.abs(vel[last, 1] - omega) < 0.05 * omega)     # residual oscillation decaying
     assert np.abs(vel[last, 0] - omega).max() < 1e-6                # top drive at its setpoint
     assert probe.data["/stick_slip_severity"][-1][1].data < 0.1     # stable: SS < 0.5
-    steady = t > t[-1] - 15.0                                       # ~2 periods of the residual
+    steady = t > t[-1] - 20.0                                       # ~2.5 periods of the residual
     assert eff[steady, 0].mean() == pytest.approx(eff[steady, 1].mean(), rel=0.02)
 
     for speed, wob in ((math.nan, None), (None, -1.0), (math.inf, None), (None, 1e9), (1e3, None)):

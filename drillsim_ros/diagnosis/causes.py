@@ -144,6 +144,15 @@ def _supported(c: Comparison, alpha_eff: float, min_gain_pct: float) -> bool:
     return c.p_value < alpha_eff and c.gain_pct >= min_gain_pct
 
 
+def _failed(cm: Comparison, a_eff: float, min_gain_pct: float) -> str:
+    parts = []
+    if not cm.p_value < a_eff:
+        parts.append(f"not significant (needs p < {a_eff:.3g})")
+    if not cm.gain_pct >= min_gain_pct:
+        parts.append(f"gain below the {min_gain_pct:g} % relevance margin")
+    return " and ".join(parts) or "not selected"
+
+
 def select_causes(
     d: Data,
     seg: Segmentation | None = None,
@@ -158,6 +167,7 @@ def select_causes(
     remaining = list(candidates)
     rounds: list[list[dict]] = []
     first_try: dict[str, Comparison] = {}
+    tried_alpha: dict[str, float] = {}
     while remaining:
         comps = [compare(c, current, ev(current.spec.with_(c))) for c in remaining]
         a_eff = alpha / len(comps)
@@ -175,6 +185,7 @@ def select_causes(
         )
         for c in comps:
             first_try[c.cause] = c  # the last round in which the cause was tried
+            tried_alpha[c.cause] = a_eff
         ok = [c for c in comps if _supported(c, a_eff, min_gain_pct)]
         if not ok:
             break
@@ -247,8 +258,8 @@ def select_causes(
                 "why": (
                     f"adding it to {cm.before.spec.label} changes the held-out RMSE by {cm.gain_pct:.2f} % "
                     f"({cm.improved_cycles}/{cm.n_cycles} cycles better, Wilcoxon p = {cm.p_value:.3g}); "
-                    f"needed p < {alpha / max(1, len(candidates)):.3g}-level "
-                    f"significance and >= {min_gain_pct:g} % gain" + extra
+                    + _failed(cm, tried_alpha.get(c, alpha), min_gain_pct)
+                    + extra
                 ),
             }
         )

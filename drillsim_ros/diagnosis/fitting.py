@@ -111,6 +111,7 @@ class Data:
     peak_nb_dt: np.ndarray  # (k, L) its slope [N m/s] (inverse of a sensor lag: T + tau dT/dt)
     peak_wob: np.ndarray  # (k,) WOB at breakaway [N]
     peak_wgrid: np.ndarray  # speeds [rad/s] over which the law's breakaway peak is sought
+    dtorque: np.ndarray | None = None  # (n,) measured torque slope [N m/s] (Savitzky-Golay)
 
     def slip_idx(self) -> np.ndarray:
         return np.nonzero(self.slip)[0]
@@ -161,6 +162,13 @@ def prepare(
         peak_wob,
         wgrid,
     )
+    from scipy.signal import savgol_filter
+
+    nsg = max(5, 2 * seg.window + 3) | 1
+    tq = rec.bit_torque_nm
+    d.dtorque = (
+        savgol_filter(tq, nsg, 2, deriv=1, delta=rec.dt_s) if tq.size > nsg else np.gradient(tq, rec.dt_s)
+    )[idx]
     return d, used
 
 
@@ -257,9 +265,23 @@ def components(spec: ModelSpec, x: np.ndarray, d: Data) -> tuple[np.ndarray, np.
         alpha = float(np.exp(-d.dt / p["tau_s"]))
         B = np.zeros_like(u)
         bq = 0.5 * (1.0 - alpha)  # trapezoidal input (the chain averages over each sample interval)
+        tau = p["tau_s"]
+        h = d.window + 1
         for s, e in zip(*d.runs):
-            B[s:e], _ = lfilter([bq, bq], [1.0, -alpha], u[s:e], zi=[bq * u[s]])
-            A[s:e] = d.T[s] * alpha ** np.arange(1, e - s + 1)
+            B[s:e], _ = lfilter([bq, bq], [1.0, -alpha], u[s:e], zi=[0.0])
+            q = s - h
+            if q >= 0 and d.cycle[q] == d.cycle[s] and not d.slip[q:s].any():
+                # Lag state taken in the clean stick part before the breakaway (the smoothing mixes
+                # the samples next to it): y[q] = T[q]; the sensor input up to the breakaway is the
+                # stick ramp, i.e. the inverse lag T + tau dT/dt of the measured torque, extrapolated.
+                k = np.arange(1, h)
+                u_pre = d.T[q] + d.dtorque[q] * (tau + k * d.dt)
+                u0 = d.T[q] + tau * d.dtorque[q]
+                z = alpha * d.T[q] + bq * u0
+                resp, _ = lfilter([bq, bq], [1.0, -alpha], np.concatenate([u_pre, np.zeros(e - s)]), zi=[z])
+                A[s:e] = resp[h - 1 :]
+            else:
+                A[s:e] = d.T[s] * alpha ** np.arange(1, e - s + 1)
     else:
         B = u
     return centred_smooth(A, d.window), centred_smooth(B, d.window)

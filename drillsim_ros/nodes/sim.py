@@ -356,6 +356,24 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
     return SimNode, rclpy
 
 
+def _make_executor():
+    """rclpy's C++ EventsExecutor where available (per-message cost a fraction of the Python
+    SingleThreadedExecutor's, which matters for 2 kHz setpoint streams); else the Python one.
+    ``DRILLSIM_EXECUTOR=single`` forces the Python executor."""
+    import os
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    if os.environ.get("DRILLSIM_EXECUTOR", "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except (ImportError, AttributeError, RuntimeError):
+            pass
+    return SingleThreadedExecutor()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit code 0, 1 (runtime failure) or 2 (bad arguments)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -388,9 +406,7 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, ConfigError, OSError) as exc:  # bad parameter / string file / record path
             print(f"sim: {exc}", file=sys.stderr)
             return 2
-        from rclpy.executors import SingleThreadedExecutor
-
-        executor = SingleThreadedExecutor()
+        executor = _make_executor()
         executor.add_node(node)
         node.start()
         while not stop.is_set() and rclpy.ok() and node.runner.running:
