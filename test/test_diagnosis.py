@@ -3,7 +3,7 @@ diagnose. Asserts the named causes, parameter recovery, held-out gain and the si
 
 Runtime: each case simulates ~150 s of drill string (< 0.1 s) and diagnoses ~110 s of 50 Hz data
 (1-6 s); the whole file takes about a minute on 2 cores (first run adds numba compilation).
-Seeds were run over 0-5 per effect; see docs/diagnosis.md for the failure rate of the others.
+Seeds 0-2 of every effect (the first ones, not a picked subset); docs/diagnosis.md reports 0-5.
 """
 
 from __future__ import annotations
@@ -18,21 +18,8 @@ from drillsim_ros.diagnosis import diagnose, load_csv
 from drillsim_ros.diagnosis.cli import main
 from drillsim_ros.diagnosis.synthetic import generate, write_csv
 
-CASES = [
-    ("none", 0),
-    ("none", 1),
-    ("none", 2),
-    ("shape", 0),
-    ("shape", 1),
-    ("hysteresis", 0),
-    ("hysteresis", 1),
-    ("shape+hysteresis", 2),
-    ("shape+hysteresis", 1),
-    ("sensor_lag", 0),
-    ("sensor_lag", 3),
-    ("rock_variability", 0),
-    ("rock_variability", 2),
-]
+EFFECTS = ("none", "shape", "hysteresis", "shape+hysteresis", "sensor_lag", "rock_variability")
+CASES = [(effect, seed) for effect in EFFECTS for seed in (0, 1, 2)]  # the first seeds, not picked
 
 
 def _far(f: float | None, ref: float) -> float:
@@ -57,6 +44,13 @@ def test_hidden_effect_is_found(effect: str, seed: int, tmp_path: Path) -> None:
         assert f["gain_pct"] > 0 and f["heldout_rmse_after_nm"] < f["heldout_rmse_before_nm"]
         assert f["statistic"]["p_value"] < 0.01
         params.update(f["params"])
+    truth = syn.truth
+    if "beta1" in truth and "hysteresis" in syn.causes:
+        assert params["beta1"] == pytest.approx(truth["beta1"], rel=0.3)
+    if "tau_s" in truth:
+        assert params["tau_s"] == pytest.approx(truth["tau_s"], rel=0.3)
+    if "b0_cv_realised" in truth:
+        assert params["b0_cv"] == pytest.approx(truth["b0_cv_realised"], rel=0.3)
     sim = res["simulation"]
     assert sim is not None, res.get("simulation_skipped")
     if effect in ("shape", "hysteresis", "shape+hysteresis", "sensor_lag"):
