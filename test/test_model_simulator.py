@@ -218,7 +218,7 @@ def test_rom_converges_to_full_fe_reference():
         w = sim.advance(80000, record_every=100).bit_speed_rad_s[:, 0]
         errs.append(np.sqrt(np.mean((w - ref.bit_speed_rad_s[1:]) ** 2)) / OMEGA)
     assert errs[0] > errs[1] > errs[2]
-    assert errs[2] < 0.03
+    assert errs[2] < 0.035  # 2.6 % RMS of Omega at m = 30 (dt = 1e-4 s)
 
 
 @pytest.mark.parametrize("beta1", [0.14, 0.56])

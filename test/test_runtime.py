@@ -247,3 +247,15 @@ def test_cdr_template_and_float64():
     assert struct.unpack("<iId", out[4:20]) == (7, 8, -2.5)
     with pytest.raises(ValueError):
         CdrTemplate(tpl_bytes, [("d", 3.0)])
+
+
+def test_float64_from_cdr_both_byte_orders_and_fallback():
+    import struct
+
+    from drillsim_ros.runtime.cdr import float64_cdr, float64_from_cdr
+
+    assert float64_from_cdr(float64_cdr(-3.25)) == -3.25
+    assert float64_from_cdr(b"\x00\x00\x00\x00" + struct.pack(">d", 7.5)) == 7.5   # CDR big endian
+    assert math.isnan(float64_from_cdr(float64_cdr(math.nan)))
+    assert float64_from_cdr(b"\x00\x03\x00\x00" + struct.pack("<d", 1.0)) is None  # other layout
+    assert float64_from_cdr(b"\x00\x01\x00") is None

@@ -108,7 +108,7 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
     from std_msgs.msg import Float64
 
     from ..runtime import Pacer, RigRunner, RigSession, SessionConfig, steps_per_period
-    from ..runtime.cdr import CdrTemplate, float64_cdr
+    from ..runtime.cdr import CdrTemplate, float64_cdr, float64_from_cdr
 
     setpoint_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                               reliability=ReliabilityPolicy.RELIABLE,
@@ -149,9 +149,11 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
             self.pub_joints = self.create_publisher(JointState, "joint_states", state_qos)
             self.pub_clock = self.create_publisher(Clock, "clock", state_qos)
             self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", diag_qos)
+            # raw (CDR bytes) subscriptions: decoded here, recorded as received, no message objects
             self.sub_speed = self.create_subscription(Float64, "top_drive/speed_setpoint",
-                                                      self._on_speed, setpoint_qos)
-            self.sub_wob = self.create_subscription(Float64, "wob_setpoint", self._on_wob, setpoint_qos)
+                                                      self._on_speed, setpoint_qos, raw=True)
+            self.sub_wob = self.create_subscription(Float64, "wob_setpoint", self._on_wob, setpoint_qos,
+                                                    raw=True)
             self._diag_name = f"{self.get_fully_qualified_name().lstrip('/')}: rig"
             self._topic_names = {p: p.topic_name for p in (
                 self.pub_bit_speed, self.pub_bit_torque, self.pub_surface_torque, self.pub_ss,
@@ -254,14 +256,20 @@ def _make_node_class():  # rclpy imported lazily so --help and bad CLI args are 
                 self.recorder.write(topic, msg, time_ns)
 
         # -- subscriptions (executor thread) -----------------------------------------------
-        def _on_speed(self, msg: Float64) -> None:
-            self._submit(self.session.submit_speed, self.sub_speed.topic_name, msg)
+        def _on_speed(self, data: bytes) -> None:
+            self._submit(self.session.submit_speed, self.sub_speed.topic_name, data)
 
-        def _on_wob(self, msg: Float64) -> None:
-            self._submit(self.session.submit_wob, self.sub_wob.topic_name, msg)
+        def _on_wob(self, data: bytes) -> None:
+            self._submit(self.session.submit_wob, self.sub_wob.topic_name, data)
 
-        def _submit(self, fn, topic: str, msg: Float64) -> None:
-            res = fn(msg.data, tag=(topic, msg) if self.recorder else None)
+        def _submit(self, fn, topic: str, data: bytes) -> None:
+            value = float64_from_cdr(data)
+            if value is None:
+                try:
+                    value = deserialize_message(data, Float64).data
+                except Exception:
+                    value = math.nan  # undecodable: rejected and counted like any bad value
+            res = fn(value, tag=(topic, data) if self.recorder else None)
             if not res.accepted:
                 self.get_logger().warning(f"{topic}: {res.reason}; keeping the last good setpoint",
                                           throttle_duration_sec=1.0)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Sequence
 
-__all__ = ["F64_CDR_HEADER", "CdrTemplate", "float64_cdr"]
+__all__ = ["F64_CDR_HEADER", "CdrTemplate", "float64_cdr", "float64_from_cdr"]
 
 F64_CDR_HEADER = b"\x00\x01\x00\x00"   # CDR little-endian encapsulation
 _F64 = struct.Struct("<d")
@@ -25,6 +25,17 @@ _F64 = struct.Struct("<d")
 def float64_cdr(x: float) -> bytes:
     """CDR bytes of std_msgs/Float64 (12 bytes)."""
     return F64_CDR_HEADER + _F64.pack(x)
+
+
+_F64_BE = struct.Struct(">d")
+
+
+def float64_from_cdr(data: bytes) -> float | None:
+    """Value of a CDR-encoded std_msgs/Float64 (plain CDR, either byte order); None if ``data`` has
+    another layout (the caller then falls back to rclpy's deserializer)."""
+    if len(data) != 12 or data[0] != 0 or data[1] > 1:
+        return None
+    return (_F64 if data[1] == 1 else _F64_BE).unpack_from(data, 4)[0]
 
 
 class CdrTemplate:
