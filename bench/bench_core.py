@@ -9,24 +9,13 @@ ns/point-step for P = 1, 100, 1000 (serial and parallel kernels), default and pa
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
 import numpy as np
+from machine import machine
 
 from drillsim_ros.model import Simulator, build_rom, load_string_config, rpm_to_rad_s
 from drillsim_ros.model.laws import HystereticLaw
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
 
 
 def bench(rom, n_points: int, scheme: str, parallel: bool, sim_seconds: float) -> float:
@@ -50,7 +39,8 @@ def main() -> None:
     rom = build_rom(load_string_config(), args.modes)
     print(f"machine: {machine()}")
     print(f"ROM modes m = {rom.n_modes}, dt = 5e-4 s, hysteretic law beta1 = 0.14, random grid points")
-    print(f"{'scheme':9s} {'P':>6s} {'kernel':9s} {'ns/point-step':>14s} {'point-steps/s':>14s} {'x real time (P=1)':>18s}")
+    print(f"{'scheme':9s} {'P':>6s} {'kernel':9s} {'ns/point-step':>14s} {'point-steps/s':>14s} "
+          f"{'x real time (P=1)':>18s}")
     for scheme in ("implicit", "paper"):
         for n_points, parallel in ((1, False), (100, False), (100, True), (1000, False), (1000, True)):
             sim_s = args.seconds / max(1, n_points / 10)

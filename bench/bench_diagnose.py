@@ -10,14 +10,14 @@ simulation level of the whole hour). Prints the figures and the machine.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from machine import machine
 
 from drillsim_ros.diagnosis import DiagnoseOptions, diagnose, load_csv
 from drillsim_ros.diagnosis.synthetic import generate, write_csv
@@ -46,10 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     full = diagnose(rec)
     t_full = time.perf_counter() - t0
     r = full.result
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}, {platform.system()} {platform.release()}"
-    )
+    print(f"machine: {machine()}")
     print("note: shared machine (other jobs may run): figures are noisy")
     print(
         f"record: {rec.n} samples, {rec.duration_s:.0f} s at "

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import os
-import platform
 import signal
 import subprocess
 import sys
@@ -29,24 +28,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from machine import machine
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 5e-4
-
-
-def machine() -> str:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return (f"{platform.node()} | {cpu} | {os.cpu_count()} logical cores | Python "
-            f"{platform.python_version()} | {platform.system()} {platform.release()} | load avg "
-            f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 
 
 def cpu_seconds(pid: int) -> float:

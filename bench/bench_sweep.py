@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import resource
 import threading
 import time
@@ -28,6 +27,7 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+from machine import machine
 
 from drillsim_ros.model import Simulator, build_rom, kernel, load_string_config, rpm_to_rad_s
 from drillsim_ros.sweep import SweepSpec, run_map
@@ -35,18 +35,6 @@ from drillsim_ros.sweep.grid import parse_axis
 
 PAPER_RPM = "50:160:5"
 PAPER_WOB = "22:267:10.208333333333334"
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return (f"{cpu}, {os.cpu_count()} cores (affinity {len(os.sched_getaffinity(0))}), "
-            f"{platform.system()} {platform.release()}, Python {platform.python_version()}, "
-            f"numpy {np.__version__}")
 
 
 def load() -> str:
