@@ -12,10 +12,11 @@ import argparse
 import time
 
 import numpy as np
-from machine import machine
 
 from drillsim_ros.model import Simulator, build_rom, load_string_config, rpm_to_rad_s
 from drillsim_ros.model.laws import HystereticLaw
+
+from machine import machine
 
 
 def bench(rom, n_points: int, scheme: str, parallel: bool, sim_seconds: float) -> float:

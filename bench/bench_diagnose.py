@@ -17,10 +17,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from machine import machine
-
 from drillsim_ros.diagnosis import DiagnoseOptions, diagnose, load_csv
 from drillsim_ros.diagnosis.synthetic import generate, write_csv
+
+from machine import machine
 
 
 def main(argv: list[str] | None = None) -> int:

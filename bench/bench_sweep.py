@@ -27,11 +27,12 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
-from machine import machine
 
 from drillsim_ros.model import Simulator, build_rom, kernel, load_string_config, rpm_to_rad_s
 from drillsim_ros.sweep import SweepSpec, run_map
 from drillsim_ros.sweep.grid import parse_axis
+
+from machine import machine
 
 PAPER_RPM = "50:160:5"
 PAPER_WOB = "22:267:10.208333333333334"

@@ -42,7 +42,7 @@ def start_exe(tmp_path: Path) -> Iterator:
 
     def _start(*args: str, cwd: Path | None = None) -> subprocess.Popen:
         log = tmp_path / f"exe{len(procs)}_{args[0]}.log"
-        fh = open(log, "wb")  # noqa: SIM115 - closed with the process
+        fh = open(log, "wb")  # closed with the process (teardown)
         p = subprocess.Popen([sys.executable, "-m", "drillsim_ros", *args], cwd=cwd or REPO,
                              env=exe_env(), stdout=fh, stderr=subprocess.STDOUT)
         p.log_path = log  # type: ignore[attr-defined]

@@ -5,8 +5,9 @@ import sys
 
 import pytest
 
-from conftest import REPO, exe_env
 from drillsim_ros.__main__ import EXECUTABLES
+
+from conftest import REPO, exe_env
 
 
 @pytest.mark.parametrize("exe", sorted(EXECUTABLES))

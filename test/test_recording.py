@@ -14,7 +14,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import exe_env, wait_for
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
@@ -29,6 +28,8 @@ from drillsim_ros.recording import McapRecorder, read_messages, recover, scan
 from drillsim_ros.recording.qos import qos_from_yaml, qos_yaml
 from drillsim_ros.recording.reader import ScanResult
 from drillsim_ros.recording.schemas import DELIMITER, full_definition, share_prefixes, type_hash
+
+from conftest import exe_env, wait_for
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

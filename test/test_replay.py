@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-from conftest import wait_for
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -19,6 +18,8 @@ from std_msgs.msg import Float64
 
 from drillsim_ros.nodes import replay
 from drillsim_ros.recording import McapRecorder
+
+from conftest import wait_for
 
 STATE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-from conftest import wait_for
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -26,6 +25,8 @@ from std_msgs.msg import Float64
 
 from drillsim_ros.model import Simulator, build_rom, load_string_config, make_law, rpm_to_rad_s
 from drillsim_ros.model.analysis import stick_onsets, stick_slip_frequency
+
+from conftest import wait_for
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -9,9 +9,10 @@ import subprocess
 import sys
 
 import pytest
-from conftest import REPO, exe_env
 
 from drillsim_ros.sweep.cli import main
+
+from conftest import REPO, exe_env
 
 BASE = ["--rpm", "60:160:100", "--wob-kn", "22,267", "--model", "hysteretic", "--sim-time", "30",
         "--settle", "20"]

@@ -9,7 +9,6 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from conftest import wait_for
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -19,6 +18,8 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from drillsim_ros.sweep import SweepSpec, run_map
+
+from conftest import wait_for
 
 NODE = "/drillsim_sweep"
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
