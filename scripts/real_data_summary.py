@@ -20,7 +20,7 @@ sys.path.insert(0, str(REPO))
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "ufrj-lab-rig-175.csv"
 
 from drillsim_ros.diagnosis import diagnose, load_csv  # noqa: E402
-from drillsim_ros.diagnosis.report import write_report  # noqa: E402
+from drillsim_ros.diagnosis.report import findings_table, write_report  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,17 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
     ]
     if r["findings"]:
-        L += [
-            "| cause | parameters | held-out RMSE before → after [N m] | gain | Wilcoxon p |",
-            "|---|---|---|---|---|",
-        ]
-        for f in r["findings"]:
-            ps = ", ".join(f"{k} = {v:.3g}" for k, v in f["params"].items() if v is not None)
-            L.append(
-                f"| {f['cause']} | {ps} | {f['heldout_rmse_before_nm']:.3f} "
-                f"→ {f['heldout_rmse_after_nm']:.3f} "
-                f"| {f['gain_pct']:.1f} % | {f['statistic']['p_value']:.2g} |"
-            )
+        L += findings_table(r["findings"])
         L += [""] + [f"- **{f['cause']}**: {f['evidence']}." for f in r["findings"]]
     else:
         L.append("No cause is supported: the baseline explains the record.")

@@ -142,14 +142,7 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
         "",
     ]
     if res["findings"]:
-        L += ["| cause | params | held-out RMSE before → after [N m] | gain | p |", "|---|---|---|---|---|"]
-        for f in res["findings"]:
-            ps = ", ".join(f"{k} = {v:.3g}" for k, v in f["params"].items() if v is not None)
-            L.append(
-                f"| {f['cause']} | {ps} | {f['heldout_rmse_before_nm']:.4g} "
-                f"→ {f['heldout_rmse_after_nm']:.4g} | "
-                f"{f['gain_pct']:.1f} % | {f['statistic']['p_value']:.2g} |"
-            )
+        L += findings_table(res["findings"])
         L.append("")
         for f in res["findings"]:
             L.append(f"- **{f['cause']}**: {f['evidence']}.")
@@ -205,3 +198,15 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
     p.write_text("\n".join(L))
     files.append(p)
     return files
+
+
+def findings_table(findings: list[dict]) -> list[str]:
+    """Markdown table rows of the supported causes (the JSON ``findings`` list)."""
+    rows = ["| cause | parameters | held-out RMSE before → after [N m] | gain | Wilcoxon p |",
+            "|---|---|---|---|---|"]
+    for f in findings:
+        ps = ", ".join(f"{k} = {v:.3g}" for k, v in f["params"].items() if v is not None)
+        rows.append(f"| {f['cause']} | {ps} | {f['heldout_rmse_before_nm']:.4g} → "
+                    f"{f['heldout_rmse_after_nm']:.4g} | {f['gain_pct']:.1f} % | "
+                    f"{f['statistic']['p_value']:.2g} |")
+    return rows
