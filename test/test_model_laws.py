@@ -40,7 +40,8 @@ def test_eq12_reduces_to_eq11():
 def test_wob_scaling_is_linear_with_paper_example():
     law = HystereticLaw()
     assert law.torque(5.0, 0.3, 200e3) / law.torque(5.0, 0.3, 245e3) == pytest.approx(200 / 245)
-    assert round(200 / 245, 3) == 0.816
+    # Sec. 4's example: at 200 kN the torque is 0.816 times the calibrated one
+    assert law.torque(2.0, -0.1, 200e3) == pytest.approx(0.816 * law.torque(2.0, -0.1, 245e3), rel=1e-3)
 
 
 def test_hysteresis_bounds_and_direction():
@@ -75,6 +76,13 @@ def test_max_torque_bounds_the_law():
 def test_invalid_parameters_rejected(kw):
     with pytest.raises(ValueError):
         HystereticLaw(**kw)
+
+
+def test_eq11_from_friction_coefficient():
+    """b0 = mu W r (Eq. 11): mu 0.3, r 0.108 m at 245 kN gives b0 = 7938 N m."""
+    law = ReversibleLaw.from_friction(0.3, 0.108)
+    assert law.b0 == pytest.approx(0.3 * 245e3 * 0.108)
+    assert law.torque(50.0) == pytest.approx(law.b0 * (1 + 2.56 * 50 * RPM / (1 + 0.38 * (50 * RPM) ** 2)))
 
 
 def test_make_law_names():

@@ -51,15 +51,6 @@ class Trace:
                    rec[:, :, c.CH_BIT_SPEED], rec[:, :, c.CH_BIT_ACCEL], rec[:, :, c.CH_BIT_TORQUE],
                    rec[:, :, c.CH_SURFACE_TORQUE])
 
-    def point(self, i: int = 0) -> Trace:
-        """The trace of point ``i`` with shape (n_records, 1)."""
-        return Trace(*(getattr(self, f)[:, i:i + 1] for f in self.__dataclass_fields__))
-
-    @staticmethod
-    def concatenate(traces: list[Trace]) -> Trace:
-        return Trace(*(np.concatenate([getattr(t, f) for t in traces])
-                       for f in Trace.__dataclass_fields__))
-
 
 class Simulator:
     """P independent operating points of one string and one bit/rock law.

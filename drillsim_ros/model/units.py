@@ -1,4 +1,4 @@
-"""The project's only unit conversions for humans (RPM, kN). Everything inside is SI."""
+"""The project's only RPM <-> rad/s conversion (for humans at the edges). Everything inside is SI."""
 
 import math
 
@@ -13,7 +13,3 @@ def rpm_to_rad_s(rpm: float | np.ndarray) -> float | np.ndarray:
 
 def rad_s_to_rpm(w: float | np.ndarray) -> float | np.ndarray:
     return w / RAD_S_PER_RPM
-
-
-def kn_to_n(kn: float | np.ndarray) -> float | np.ndarray:
-    return kn * 1e3

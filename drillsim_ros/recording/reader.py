@@ -248,13 +248,22 @@ def channels(path: str | os.PathLike[str]) -> dict[str, ChannelInfo]:
             out.clear()
     schemas: dict[int, tuple[str, str, bytes]] = {}
     for kind, obj in scan(path):
-        if kind == "schema":
-            schemas[obj[0]] = (obj[1], obj[2], obj[3])
-        elif kind == "channel":
-            cid, sid, topic, enc, meta = obj
-            name, senc, sdata = schemas.get(sid, ("", "", b""))
-            out[topic] = ChannelInfo(cid, topic, name, enc, senc, sdata, meta)
+        info = _track_definition(kind, obj, schemas)
+        if info is not None:
+            out[info.topic] = info
     return out
+
+
+def _track_definition(kind: str, obj: tuple, schemas: dict[int, tuple[str, str, bytes]]
+                      ) -> ChannelInfo | None:
+    """Record a scanned schema in ``schemas``; turn a scanned channel into its ChannelInfo."""
+    if kind == "schema":
+        schemas[obj[0]] = (obj[1], obj[2], obj[3])
+    elif kind == "channel":
+        cid, sid, topic, enc, meta = obj
+        name, senc, sdata = schemas.get(sid, ("", "", b""))
+        return ChannelInfo(cid, topic, name, enc, senc, sdata, meta)
+    return None
 
 
 def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
@@ -411,12 +420,10 @@ def _read_raw_scan(path: str | os.PathLike[str], want: set[str] | None) -> Itera
             if info is None or (want is not None and info.topic not in want):
                 continue
             yield RawMessage(info, obj[1], obj[2], obj[3], obj[4])
-        elif kind == "schema":
-            schemas[obj[0]] = (obj[1], obj[2], obj[3])
-        elif kind == "channel":
-            cid, sid, topic, enc, meta = obj
-            name, senc, sdata = schemas.get(sid, ("", "", b""))
-            infos[cid] = ChannelInfo(cid, topic, name, enc, senc, sdata, meta)
+        else:
+            chan = _track_definition(kind, obj, schemas)
+            if chan is not None:
+                infos[chan.id] = chan
 
 
 def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None
