@@ -38,7 +38,8 @@ LAW_SIZE = 12
 S_TIME, S_THETA_TOP, S_OMEGA_TOP, S_OMEGA_TOP_DOT, S_OMEGA_SET, S_WOB = range(6)
 S_BIT_SPEED, S_BIT_ACCEL, S_BIT_TORQUE = 6, 7, 8
 S_BIT_DTDW, S_BIT_DTDA = 9, 10  # partials of the law at the last solve (Newton's first guess)
-S_SIZE = 11
+S_ROCK_FACTOR = 11  # multiplies b0 (rock strength / formation change); the law sees WOB * factor
+S_SIZE = 12
 
 # Per-point running statistics since the last reset, shape (P, ST_SIZE)
 ST_MIN_BIT_SPEED, ST_MAX_BIT_SPEED, ST_STEPS, ST_SUM_BIT_TORQUE, ST_SUM_BIT_SPEED = range(5)
@@ -195,7 +196,7 @@ def _advance(q, v, s, status, stats, kk, dd, phib, phit, r, romc, p, dt, n_steps
         theta = s[ip, S_THETA_TOP]
         om = s[ip, S_OMEGA_TOP]
         om_set = s[ip, S_OMEGA_SET]
-        wob = s[ip, S_WOB]
+        wob = s[ip, S_WOB] * s[ip, S_ROCK_FACTOR]  # T is linear in b0 * WOB (Eq. 11, 12)
         w = s[ip, S_BIT_SPEED]
         acc = s[ip, S_BIT_ACCEL]
         torque = s[ip, S_BIT_TORQUE]

@@ -88,6 +88,7 @@ class Simulator:
         self.q = np.zeros((self.n_points, m))
         self.v = np.zeros((self.n_points, m))
         self.s = np.zeros((self.n_points, kernel.S_SIZE))
+        self.s[:, kernel.S_ROCK_FACTOR] = 1.0
         self.status = np.zeros(self.n_points, dtype=np.int64)
         self.stats = np.zeros((self.n_points, kernel.ST_SIZE))
         self._empty_rec = np.zeros((0, self.n_points, kernel.CH_SIZE))
@@ -111,6 +112,7 @@ class Simulator:
         self.q[idx] = 0.0
         self.v[idx] = self.rom.initial_modal_velocity(om)
         s = np.zeros((np.size(om), kernel.S_SIZE))
+        s[:, kernel.S_ROCK_FACTOR] = self.s[idx, kernel.S_ROCK_FACTOR]  # a property of the rock, kept
         s[:, kernel.S_OMEGA_TOP] = om
         s[:, kernel.S_OMEGA_SET] = om
         s[:, kernel.S_WOB] = wob
@@ -126,6 +128,20 @@ class Simulator:
             self.s[:, kernel.S_OMEGA_SET] = omega_set_rad_s
         if wob_n is not None:
             self.s[:, kernel.S_WOB] = wob_n
+
+    def set_rock_factor(self, factor: float | np.ndarray) -> None:
+        """Rock-strength factor multiplying b0 (Eq. 11/12), scalar or shape (P,); 1 = the law's b0.
+
+        Acts from the next step; kept across ``reset``. Must be finite and > 0.
+        """
+        f = np.broadcast_to(np.asarray(factor, float), (self.n_points,))
+        if not (np.all(np.isfinite(f)) and np.all(f > 0.0)):
+            raise ValueError(f"rock factor must be finite and > 0, got {factor!r}")
+        self.s[:, kernel.S_ROCK_FACTOR] = f
+
+    @property
+    def rock_factor(self) -> np.ndarray:
+        return self.s[:, kernel.S_ROCK_FACTOR]
 
     def reset_stats(self, points: np.ndarray | None = None) -> None:
         idx = slice(None) if points is None else np.asarray(points)
