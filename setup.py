@@ -6,7 +6,8 @@ from setuptools import find_packages, setup
 
 package_name = "drillsim_ros"
 # one table of executables (drillsim_ros/__main__.py) drives console_scripts
-executables = ["sim", "replay", "sweep", "stability_map", "diagnose", "reproduce"]  # = EXECUTABLES
+executables = ["sim", "replay", "sweep", "stability_map", "diagnose", "reproduce",
+               "soft_torque", "ztorque", "evaluate", "analyze"]  # = EXECUTABLES
 
 setup(
     name=package_name,

@@ -16,7 +16,7 @@ test -f "$pfx/share/drillsim_ros/config/paper_string.yaml"
 test -f "$pfx/share/drillsim_ros/config/sim.yaml"
 test -f "$pfx/share/ament_index/resource_index/packages/drillsim_ros"
 set +u; . "$ws/install/setup.bash"; set -u
-for exe in sim replay sweep stability_map diagnose reproduce; do
+for exe in sim replay sweep stability_map diagnose reproduce soft_torque ztorque evaluate analyze; do
   test -x "$pfx/lib/drillsim_ros/$exe" || { echo "missing executable $exe"; exit 1; }
   (cd /tmp && "$pfx/lib/drillsim_ros/$exe" --help > /dev/null) || { echo "$exe --help failed"; exit 1; }
 done
