@@ -13,9 +13,9 @@ EXECUTABLES: dict[str, tuple[str, str]] = {
     "stability_map": ("drillsim_ros.sweep.cli", "offline stability map (CSV, PNG, JSON)"),
     "diagnose": ("drillsim_ros.diagnosis.cli", "diagnose a measured record against the model"),
     "reproduce": ("drillsim_ros.reproduction.cli", "reproduce the paper's results"),
-    "soft_torque": ("drillsim_ros.nodes.soft_torque", "reference controller: soft torque (surface-torque feedback)"),
+    "soft_torque": ("drillsim_ros.nodes.soft_torque", "reference controller: soft torque"),
     "ztorque": ("drillsim_ros.nodes.ztorque", "reference controller: Z-torque (impedance matching)"),
-    "evaluate": ("drillsim_ros.evaluate.cli", "run controller(s) against a scenario in lock-step; scorecard"),
+    "evaluate": ("drillsim_ros.evaluate.cli", "controller(s) vs a scenario in lock-step: scorecard"),
     "analyze": ("drillsim_ros.evaluate.analyze", "figures and numbers from any sim MCAP recording"),
 }
 
