@@ -13,12 +13,19 @@ PAPER_HZ = [0.1316, 0.4199, 0.7388, 1.0719, 1.4113]
 
 @pytest.fixture(scope="module")
 def reproduction(tmp_path_factory):
-    out = tmp_path_factory.mktemp("repro")
+    cwd = tmp_path_factory.mktemp("repro")
+    before = _tracked_docs_state()
+    # no --out: the report goes to a new ./reproduction, never into the package's tracked docs/
     r = subprocess.run([sys.executable, "-m", "drillsim_ros", "reproduce", "--no-maps", "--no-convergence",
-                        "--out", str(out), "--json", str(out / "r.json")], cwd=REPO, env=exe_env(),
+                        "--json", "r.json"], cwd=cwd, env=exe_env(),
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    return out, json.loads((out / "r.json").read_text())
+    assert _tracked_docs_state() == before
+    return cwd / "reproduction", json.loads((cwd / "r.json").read_text())
+
+
+def _tracked_docs_state() -> dict[str, float]:
+    return {str(p): p.stat().st_mtime for p in (REPO / "docs").rglob("*") if p.is_file()}
 
 
 def test_json_meets_issue_acceptance(reproduction):
@@ -44,6 +51,16 @@ def test_report_and_figures_written(reproduction):
     assert "0.1316" in text and "(50, 50)" in text
     for png in ("fig11_bit_speed.png", "stick_phase_hysteretic_14.png"):
         assert (out / "figures" / png).stat().st_size > 10_000
+
+
+def test_unwritable_outputs_refused_before_computing(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for args in (["--out", str(blocker / "sub")], ["--out", str(tmp_path), "--json", "/proc/x.json"]):
+        r = subprocess.run([sys.executable, "-m", "drillsim_ros", "reproduce", *args], cwd=tmp_path,
+                           env=exe_env(), capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "cannot write outputs" in r.stderr, r.stderr
+        assert "natural frequencies" not in r.stderr  # refused before any computation
 
 
 def test_bad_string_config_exits_2(tmp_path):

@@ -1,6 +1,8 @@
 """``python -m drillsim_ros reproduce``: reproduce the paper's numbers and figures.
 
-Writes ``OUT/reproduction.md`` and PNGs in ``OUT/figures/`` (OUT defaults to ``docs``), and with
+Writes ``OUT/reproduction.md`` and PNGs in ``OUT/figures/`` (OUT defaults to a new ``reproduction/``
+in the current directory; the package's tracked ``docs/`` is written only when asked with
+``--out docs``), and with
 ``--json FILE`` the computed numbers. The JSON's top level holds the paper's explicit scheme (what
 the paper computed); ``default_stepper`` holds the same keys for the project's default stepper.
 """
@@ -25,13 +27,30 @@ from .report import write_report
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m drillsim_ros reproduce", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, default=Path("docs"), help="output directory (default: docs)")
+    p.add_argument("--out", type=Path, default=Path("reproduction"),
+                   help="output directory (default: ./reproduction)")
     p.add_argument("--json", type=Path, default=None, help="write the computed numbers to FILE")
     p.add_argument("--no-maps", action="store_true", help="skip the SS maps (Figs. 12-13)")
     p.add_argument("--no-convergence", action="store_true",
                    help="skip the ROM-vs-full-FE convergence study (about 1-2 min)")
     p.add_argument("--string-config", type=Path, default=None, help="string YAML (default: paper)")
     return p
+
+
+def _check_outputs(out: Path, figdir: Path, json_path: Path | None) -> str | None:
+    """Create the output directories and probe that files can be written; the reason if not."""
+    try:
+        figdir.mkdir(parents=True, exist_ok=True)
+        for d in (out, figdir) + ((json_path.parent,) if json_path else ()):
+            d.mkdir(parents=True, exist_ok=True)
+            probe = d / ".write_probe"
+            probe.write_bytes(b"")
+            probe.unlink()
+        if json_path is not None and json_path.is_dir():
+            return f"--json {json_path} is a directory"
+    except OSError as exc:
+        return f"cannot write outputs: {exc}"
+    return None
 
 
 def _log(msg: str) -> None:
@@ -46,7 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     figdir = args.out / "figures"
-    figdir.mkdir(parents=True, exist_ok=True)
+    problem = _check_outputs(args.out, figdir, args.json)  # before minutes of computation
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     t_start = time.perf_counter()
     res: dict = {"config": cfg}
 
