@@ -17,6 +17,8 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", sorted(str(p) for p in Path("config").glob("*.yaml"))),
+        (f"share/{package_name}/config/scenarios",
+         sorted(str(p) for p in Path("config/scenarios").glob("*.yaml"))),
     ],
     python_requires=">=3.10",
     install_requires=[

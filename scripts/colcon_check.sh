@@ -14,6 +14,7 @@ pfx="$ws/install/drillsim_ros"
 test -f "$pfx/share/drillsim_ros/package.xml"
 test -f "$pfx/share/drillsim_ros/config/paper_string.yaml"
 test -f "$pfx/share/drillsim_ros/config/sim.yaml"
+test -f "$pfx/share/drillsim_ros/config/scenarios/paper_rig.yaml"
 test -f "$pfx/share/ament_index/resource_index/packages/drillsim_ros"
 set +u; . "$ws/install/setup.bash"; set -u
 for exe in sim replay sweep stability_map diagnose reproduce soft_torque ztorque evaluate analyze; do
