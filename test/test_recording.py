@@ -188,6 +188,29 @@ def test_file_layout_is_rosbag2_mcap(recorded: Path):
         assert sum(1 for _ in StreamReader(fh, validate_crcs=True).records) > 0
 
 
+def test_every_record_is_what_mcap_encodes(recorded: Path):
+    """The file is exactly mcap's encoding of its own records, including the hand-packed message
+    heads inside the chunks (``MESSAGE_HEAD`` vs ``records.Message.write``)."""
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
+
+    from drillsim_ros.recording.writer import MAGIC, MESSAGE_FIXED, MESSAGE_HEAD, encode_records
+
+    data = recorded.read_bytes()
+    with open(recorded, "rb") as fh:
+        recs = list(StreamReader(fh, emit_chunks=True).records)
+    assert MAGIC + b"".join(encode_records(r) for r in recs) + MAGIC == data
+    chunk = next(r for r in recs if isinstance(r, Chunk))
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    raw = stream.read(n)
+    msgs = breakup_chunk(chunk, validate_crc=True)
+    assert msgs and all(isinstance(m, Message) for m in msgs)
+    assert b"".join(encode_records(m) for m in msgs) == raw
+    m = msgs[1]
+    assert MESSAGE_HEAD.pack(5, MESSAGE_FIXED + len(m.data), m.channel_id, m.sequence, m.log_time,
+                             m.publish_time) + m.data == encode_records(m)
+
+
 def _expected(topic: str, i: int):
     if topic == "/bit/speed":
         return 0.5 * i - 100.0
@@ -490,7 +513,7 @@ def test_empty_recording_and_part_file_reading(tmp_path: Path):
     rec.close()
     q.with_name(q.name + ".part").write_bytes(stale)  # as left behind by a crash
     with pytest.warns(UserWarning, match="moved to"):
-        rec2 = McapRecorder(q)
+        rec2 = McapRecorder(q, overwrite=True)  # q exists: a finished recording is never replaced silently
     kept = q.with_name(q.name + ".part.1")
     assert rec2.moved_aside == kept and len([k for k, _ in scan(kept) if k == "message"]) == 10
     rec2.close()

@@ -1,21 +1,25 @@
 """MCAP recording in the layout ``ros2 bag record -s mcap`` (Jazzy) writes; reading and recovery.
 
 ```python
-rec = McapRecorder("run.mcap", flush_interval_s=1.0)      # writes run.mcap.part until close()
+path = resolve_record_path("runs/", overwrite=False)      # -> runs/drillsim_<UTC>.mcap, or RecordingError
+rec = McapRecorder(path, flush_interval_s=1.0)            # writes <path>.part until close()
 rec.add_topic("/bit/speed", "std_msgs/msg/Float64", qos)
 rec.write("/bit/speed", msg, log_time_ns=sim_time_ns)      # thread-safe, no I/O in the caller
-rec.close()
+if rec.error: ...                                          # set at once when writing fails
+rec.close()                                                # raises RecordingError if anything failed
 for topic, msg_type, log_time_ns, msg in read_messages("run.mcap"): ...
-recover("run.mcap.part", "run.mcap")                       # after a crash (SIGKILL, power loss)
+report = recover("run.mcap.part", "run.mcap")              # after a crash or damage
 ```
 See docs/recording.md.
 """
 
+from .errors import RecordingError, RecordingWriteError
+from .paths import resolve_record_path
 from .reader import (
     ChannelInfo,
     RawMessage,
-    RecordingError,
     RecoveryReport,
+    ScanResult,
     channels,
     read_messages,
     read_raw,
@@ -31,12 +35,15 @@ __all__ = [
     "RawMessage",
     "RecorderStats",
     "RecordingError",
+    "RecordingWriteError",
     "RecoveryReport",
+    "ScanResult",
     "channels",
     "full_definition",
     "read_messages",
     "read_raw",
     "recover",
+    "resolve_record_path",
     "scan",
     "type_hash",
 ]

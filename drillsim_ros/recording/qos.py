@@ -23,8 +23,6 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
-from .mcap_format import INFINITE_NSEC, INFINITE_SEC, dump_yaml
-
 _HISTORY = {HistoryPolicy.KEEP_LAST: "keep_last", HistoryPolicy.KEEP_ALL: "keep_all",
             HistoryPolicy.SYSTEM_DEFAULT: "keep_last", HistoryPolicy.UNKNOWN: "unknown"}
 _RELIABILITY = {ReliabilityPolicy.RELIABLE: "reliable", ReliabilityPolicy.BEST_EFFORT: "best_effort",
@@ -36,7 +34,27 @@ _DURABILITY = {DurabilityPolicy.TRANSIENT_LOCAL: "transient_local", DurabilityPo
 _LIVELINESS = {LivelinessPolicy.AUTOMATIC: "automatic", LivelinessPolicy.MANUAL_BY_TOPIC: "manual_by_topic",
                LivelinessPolicy.SYSTEM_DEFAULT: "automatic", LivelinessPolicy.UNKNOWN: "unknown",
                LivelinessPolicy.BEST_AVAILABLE: "best_available"}
+INFINITE_SEC, INFINITE_NSEC = 9223372036, 854775807  # RMW_DURATION_INFINITE as rmw_time_t
 INFINITE_NS = INFINITE_SEC * 1_000_000_000 + INFINITE_NSEC
+
+
+class _BlockDumper(yaml.SafeDumper):
+    """PyYAML in yaml-cpp's block layout: sequences inside maps are indented."""
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        return super().increase_indent(flow, False)
+
+
+# yaml-cpp writes empty strings as "" and null as ~ (PyYAML: '' and null); same data either way
+_BlockDumper.add_representer(str, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", s,
+                                                                   style='"' if s == "" else None))
+_BlockDumper.add_representer(type(None), lambda d, _: d.represent_scalar("tag:yaml.org,2002:null", "~"))
+
+
+def to_yaml(doc: Any) -> str:
+    """Block-style YAML (PyYAML, yaml-cpp's indentation), no trailing newline, as rosbag2 stores it."""
+    return yaml.dump(doc, Dumper=_BlockDumper, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True, width=1 << 16).rstrip("\n")
 
 
 def _duration(d: Duration) -> dict[str, int]:
@@ -66,7 +84,7 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
 
 def qos_yaml(profiles: list[QoSProfile]) -> str:
     """``offered_qos_profiles`` channel-metadata string (yaml-cpp ``Dump`` layout)."""
-    return dump_yaml([qos_to_dict(q) for q in profiles])
+    return to_yaml([qos_to_dict(q) for q in profiles])
 
 
 _POLICY_BY_NAME = {

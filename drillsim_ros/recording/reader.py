@@ -1,33 +1,70 @@
-"""Read MCAP recordings (complete or truncated) and recover ``.part`` files.
+"""Read MCAP recordings (complete, truncated or damaged) and recover them.
 
 - ``read_messages(path, topics=None)``: ``(topic, msg_type, log_time_ns, msg)`` with deserialised
-  rclpy messages, in log-time order for complete files (``mcap`` library, summary-indexed) and in
-  file order for truncated ones (tolerant stream scan, which is time order for our recorder).
+  rclpy messages, in log-time order for complete files (chunk + message indexes) and in file
+  order for truncated ones (tolerant scan, which is time order for our recorder).
 - ``read_raw(path, topics=None)``: same with ``RawMessage`` (CDR bytes + channel info), for replay.
-- ``scan(path)``: tolerant record stream: stops at the first incomplete record, skips a chunk whose
-  CRC or decompression fails, never raises on truncation.
-- ``recover(src, dst)``: rewrite every complete chunk/message of a truncated file as a valid,
-  indexed MCAP with a fresh rosbag2 metadata record.
+- ``scan(path)``: tolerant record walk; skips damage (resynchronises on the next valid record)
+  and corrupt chunks, never raises on truncation; what it skipped is in ``ScanResult``.
+- ``recover(src, dst)``: rewrite every intact message of a truncated or damaged file as a valid,
+  indexed MCAP with a fresh rosbag2 metadata record, and report what was lost.
+
+Records are parsed by the ``mcap`` package (``mcap.records.*.read``, ``breakup_chunk`` with CRC
+validation, ``make_reader`` for the summary). Kept by hand, because ``StreamReader`` stops at the
+first bad record and skips unknown opcodes without a word: the walk that bounds every read to the
+file, checks each record's plausibility, and searches for the next valid record after damage.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
+import re
 import struct
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.stream_reader import breakup_chunk
+from mcap.summary import Summary
+from mcap.well_known import MessageEncoding
+from mcap.writer import MCAP0_MAGIC
 from rclpy.serialization import deserialize_message
 
-from . import mcap_format as fmt
+from .errors import RecordingError
 from .schemas import message_class
 
-
-class RecordingError(RuntimeError):
-    """A file that is not a readable MCAP recording."""
+MAGIC = MCAP0_MAGIC
+# what the mcap package, zstandard and lz4 raise on damaged input (lz4.frame raises RuntimeError)
+DECODE_ERRORS: tuple[type[BaseException], ...] = (
+    McapError, struct.error, ValueError, UnicodeDecodeError, zstandard.ZstdError, RuntimeError)
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish_time
+_MESSAGE_FIXED = 22
 
 
 @dataclass(frozen=True)
@@ -49,6 +86,16 @@ class ChannelInfo:
     def type_hash(self) -> str:
         return self.metadata.get("topic_type_hash", "")
 
+    @property
+    def is_ros2(self) -> bool:
+        """CDR messages with a ROS 2 message type (what rclpy can deserialise and replay)."""
+        return self.message_encoding == MessageEncoding.CDR and self.schema_encoding in ("ros2msg", "ros2idl")
+
+
+def _info(ch: Channel, sc: Schema | None) -> ChannelInfo:
+    return ChannelInfo(ch.id, ch.topic, sc.name if sc else "", ch.message_encoding,
+                       sc.encoding if sc else "", bytes(sc.data) if sc else b"", dict(ch.metadata))
+
 
 @dataclass(frozen=True)
 class RawMessage:
@@ -60,160 +107,305 @@ class RawMessage:
     data: bytes
 
 
+@dataclass(frozen=True)
+class Damage:
+    """Bytes ``[start, end)`` of the file that held no readable record (skipped)."""
+    start: int
+    end: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class BadChunk:
+    """A chunk whose data failed its CRC or decompression; times from its header (ns)."""
+    offset: int
+    start_ns: int
+    end_ns: int
+    reason: str
+    indexes: tuple[MessageIndex, ...] = ()  # its message index records, when they were readable
+
+
 @dataclass
 class ScanResult:
     """Outcome of a tolerant scan (filled while iterating ``scan``)."""
-    complete: bool = False          # footer reached
-    truncated_at: int | None = None  # offset of the first incomplete record
-    bad_chunks: int = 0              # chunks skipped (CRC/decompression failure)
+    complete: bool = False           # Data End or Footer reached
+    truncated_at: int | None = None  # where the readable records end, if the file is cut off
+    tail: str = ""                   # what the cut-off tail looked like
+    bad_chunks: list[BadChunk] = field(default_factory=list)
+    damage: list[Damage] = field(default_factory=list)
     chunks: int = 0
+    good_chunk_offsets: set[int] = field(default_factory=set)
     profile: str = ""
     library: str = ""
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    statistics: Statistics | None = None  # from the summary section, when it was read
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)  # from the summary section
+    summary_offset: int | None = None  # where the summary section starts (after Data End)
 
 
-# ------------------------------------------------------------------ low-level parsing
-def _str(b: memoryview, o: int) -> tuple[str, int]:
-    (n,) = struct.unpack_from("<I", b, o)
-    o += 4
-    if o + n > len(b):
-        raise ValueError("string past end of record")
-    return bytes(b[o:o + n]).decode("utf-8"), o + n
+# ------------------------------------------------------------------ tolerant walk
+class _View:
+    """Read-only file-like window on a buffer; a read past ``end`` raises EndOfFile (no huge allocations)."""
+
+    def __init__(self, buf: memoryview, pos: int, end: int) -> None:
+        self.buf, self.pos, self.end = buf, pos, end
+
+    def read(self, n: int) -> bytes:
+        if n < 0 or self.pos + n > self.end:
+            raise EndOfFile()
+        out = bytes(self.buf[self.pos:self.pos + n])
+        self.pos += n
+        return out
 
 
-def _map(b: memoryview, o: int) -> tuple[dict[str, str], int]:
-    (n,) = struct.unpack_from("<I", b, o)
-    o += 4
-    end = o + n
-    out: dict[str, str] = {}
-    while o < end:
-        k, o = _str(b, o)
-        v, o = _str(b, o)
-        out[k] = v
-    return out, end
+_READERS: dict[int, Callable[[ReadDataStream], McapRecord]] = {
+    Opcode.HEADER: Header.read, Opcode.FOOTER: Footer.read, Opcode.SCHEMA: Schema.read,
+    Opcode.CHANNEL: Channel.read, Opcode.CHUNK: Chunk.read, Opcode.MESSAGE_INDEX: MessageIndex.read,
+    Opcode.CHUNK_INDEX: ChunkIndex.read, Opcode.ATTACHMENT: Attachment.read,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex.read, Opcode.STATISTICS: Statistics.read,
+    Opcode.METADATA: Metadata.read, Opcode.METADATA_INDEX: MetadataIndex.read,
+    Opcode.SUMMARY_OFFSET: SummaryOffset.read, Opcode.DATA_END: DataEnd.read,
+}
+_OPCODES = frozenset(int(o) for o in Opcode)
+_COMPRESSIONS = ("", "zstd", "lz4")
+# candidate record starts after damage: a known opcode and a length below 2**40
+_CANDIDATE = re.compile(rb"(?=[\x01-\x0f][\x00-\xff]{5}\x00\x00)", re.DOTALL)
+_PRINTABLE = re.compile(r"^[\x20-\x7e]*$")
 
 
-def _decompress(kind: str, data: bytes, size: int) -> bytes:
-    if kind == "":
-        return data
-    if kind == "zstd":
+def _plausible_text(s: str, *, empty_ok: bool = True) -> bool:
+    return (empty_ok or bool(s)) and len(s) < 4096 and bool(_PRINTABLE.match(s))
+
+
+class _Walker:
+    """Walk the records of an MCAP buffer, skipping damage; see ``scan``."""
+
+    def __init__(self, buf: memoryview, res: ScanResult) -> None:
+        self.buf, self.n, self.res = buf, len(buf), res
+
+    def parse(self, pos: int, *, tolerant_length: bool) -> tuple[McapRecord | None, int, int] | None:
+        """(record, claimed end, parsed end) of the record at ``pos``, or None if none parses there.
+
+        With ``tolerant_length`` a chunk whose length field is implausible is parsed up to the end
+        of the file (its own size fields and CRC decide).
+        """
+        if pos + 9 > self.n:
+            return None
+        op, ln = struct.unpack_from("<BQ", self.buf, pos)
+        if op not in _OPCODES:
+            return None
+        claimed = pos + 9 + ln
+        end = claimed if claimed <= self.n else (self.n if tolerant_length and op == Opcode.CHUNK else -1)
+        if end < 0:
+            return None
+        view = _View(self.buf, pos + 9, end)
         try:
-            import zstandard
-            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-        except ImportError:  # pragma: no cover
-            from backports import zstd
-            return zstd.decompress(data)
-    if kind == "lz4":
-        import lz4.frame
-        return lz4.frame.decompress(data)
-    raise ValueError(f"unsupported compression {kind!r}")
+            if op == Opcode.MESSAGE:
+                if ln < _MESSAGE_FIXED:
+                    return None
+                rec: McapRecord = Message.read(ReadDataStream(view), ln)
+            else:
+                rec = _READERS[op](ReadDataStream(view))
+        except DECODE_ERRORS:
+            if tolerant_length and op == Opcode.CHUNK and end != self.n and claimed <= self.n:
+                return self.parse_chunk_to_eof(pos)
+            return None
+        return rec, claimed, view.pos
+
+    def parse_chunk_to_eof(self, pos: int) -> tuple[McapRecord | None, int, int] | None:
+        view = _View(self.buf, pos + 9, self.n)
+        try:
+            rec = Chunk.read(ReadDataStream(view))
+        except DECODE_ERRORS:
+            return None
+        return rec, pos + 9 + struct.unpack_from("<Q", self.buf, pos + 1)[0], view.pos
+
+    def plausible(self, rec: McapRecord) -> bool:
+        """Cheap sanity of a parsed record (garbage parses as something surprisingly often)."""
+        if isinstance(rec, Chunk):
+            return (rec.compression in _COMPRESSIONS and rec.message_start_time <= rec.message_end_time
+                    and rec.uncompressed_size < 1 << 34)
+        if isinstance(rec, Schema):
+            return 0 < rec.id and _plausible_text(rec.name, empty_ok=False) and _plausible_text(rec.encoding)
+        if isinstance(rec, Channel):
+            return (_plausible_text(rec.topic, empty_ok=False) and _plausible_text(rec.message_encoding)
+                    and all(_plausible_text(k) for k in rec.metadata))
+        if isinstance(rec, MessageIndex):
+            ts = [t for t, _ in rec.records]
+            return ts == sorted(ts)
+        if isinstance(rec, Header):
+            return _plausible_text(rec.profile) and _plausible_text(rec.library)
+        if isinstance(rec, Metadata):
+            return _plausible_text(rec.name)
+        if isinstance(rec, SummaryOffset):
+            return rec.group_opcode in _OPCODES
+        return True
+
+    def chunk_records(self, chunk: Chunk) -> list[McapRecord] | None:
+        try:
+            return breakup_chunk(chunk, validate_crc=True)
+        except DECODE_ERRORS:
+            return None
+
+    def follows(self, pos: int) -> bool:
+        """A valid record (or the end of the file / the closing magic) starts at ``pos``."""
+        if pos == self.n or (pos == self.n - 8 and bytes(self.buf[pos:]) == MAGIC):
+            return True
+        got = self.parse(pos, tolerant_length=False)
+        return got is not None and got[0] is not None and self.plausible(got[0])
+
+    def resync(self, start: int) -> int | None:
+        """Offset of the next plausible record after damage starting at ``start``, or None."""
+        for m in _CANDIDATE.finditer(self.buf, start):
+            p = m.start()
+            got = self.parse(p, tolerant_length=True)
+            if got is None or got[0] is None or not self.plausible(got[0]):
+                continue
+            rec, claimed, parsed = got
+            if isinstance(rec, Chunk):
+                if self.chunk_records(rec) is not None:
+                    return p  # a chunk whose CRC checks is as sure as it gets
+                continue
+            if self.follows(claimed) or (parsed != claimed and self.follows(parsed)):
+                return p
+        return None
+
+    def tail_kind(self, pos: int) -> str:
+        """Describe bytes from ``pos`` to the end when no record follows: a cut-off record or damage."""
+        rest = bytes(self.buf[pos:pos + 64])
+        if not rest.strip(b"\0"):
+            return "zero-filled"
+        if pos + 9 <= self.n:
+            op, ln = struct.unpack_from("<BQ", self.buf, pos)
+            if op in _OPCODES and pos + 9 + ln > self.n and ln < 1 << 40:
+                return f"cut-off {Opcode(op).name.lower()} record ({self.n - pos} of {9 + ln} bytes)"
+        elif rest[:1] and rest[0] in _OPCODES:
+            return "cut-off record header"
+        return ""
+
+    def walk(self, start: int) -> Iterator[McapRecord]:
+        """Top-level records (chunks opened) from ``start``; damage and bad chunks go to ``res``."""
+        res, pos = self.res, start
+        after_bad_chunk: list[MessageIndex] | None = None
+        while pos < self.n:
+            if pos == self.n - 8 and bytes(self.buf[pos:]) == MAGIC:
+                return
+            got = self.parse(pos, tolerant_length=True)
+            rec = got[0] if got is not None else None
+            if rec is None or not self.plausible(rec):
+                nxt = self.resync(pos + 1)
+                if nxt is None:
+                    kind = self.tail_kind(pos)
+                    if kind:  # the file just ends here (crash while writing): not damage
+                        res.truncated_at, res.tail = pos, kind
+                    else:
+                        res.damage.append(Damage(pos, self.n, "unreadable to the end of the file"))
+                        res.truncated_at, res.tail = pos, "damaged"
+                    return
+                res.damage.append(Damage(pos, nxt, "unreadable bytes skipped"))
+                pos = nxt
+                continue
+            _, claimed, parsed = got
+            end = claimed
+            if claimed != parsed:  # length field disagrees with the record's own sizes
+                if claimed > self.n or not (claimed > parsed and self.follows(claimed)):
+                    if self.follows(parsed):
+                        res.damage.append(Damage(pos + 1, pos + 9, f"{type(rec).__name__} record length "
+                                                 f"field corrupt; record read by its own size fields"))
+                        end = parsed
+                    elif claimed > self.n:
+                        nxt = self.resync(pos + 1)
+                        res.damage.append(Damage(pos, nxt if nxt is not None else self.n,
+                                                 "record length beyond the end of the file"))
+                        if nxt is None:
+                            res.truncated_at, res.tail = pos, "damaged"
+                            return
+                        pos = nxt
+                        continue
+            if isinstance(rec, MessageIndex):
+                if after_bad_chunk is not None:
+                    after_bad_chunk.append(rec)
+            else:
+                if after_bad_chunk is not None:
+                    bad = res.bad_chunks[-1]
+                    res.bad_chunks[-1] = BadChunk(bad.offset, bad.start_ns, bad.end_ns, bad.reason,
+                                                  tuple(after_bad_chunk))
+                after_bad_chunk = None
+            if isinstance(rec, Chunk):
+                inner = self.chunk_records(rec)
+                if inner is None:
+                    res.bad_chunks.append(BadChunk(pos, rec.message_start_time, rec.message_end_time,
+                                                   "CRC or decompression failed"))
+                    after_bad_chunk = []
+                else:
+                    res.chunks += 1
+                    res.good_chunk_offsets.add(pos)
+                    yield from inner
+            else:
+                yield rec
+            pos = end
+        if after_bad_chunk is not None and res.bad_chunks:
+            bad = res.bad_chunks[-1]
+            res.bad_chunks[-1] = BadChunk(bad.offset, bad.start_ns, bad.end_ns, bad.reason,
+                                          tuple(after_bad_chunk))
 
 
-def _records(buf: memoryview) -> Iterator[tuple[int, memoryview]]:
-    """(opcode, body) of complete records in an in-memory buffer (chunk payload)."""
-    o, n = 0, len(buf)
-    while o + 9 <= n:
-        op, ln = struct.unpack_from("<BQ", buf, o)
-        if o + 9 + ln > n:
-            return
-        yield op, buf[o + 9:o + 9 + ln]
-        o += 9 + ln
+def _open_buffer(path: str | os.PathLike[str]) -> tuple[Any, memoryview]:
+    fh = open(path, "rb")
+    try:
+        size = os.fstat(fh.fileno()).st_size
+        if size < len(MAGIC) or fh.read(len(MAGIC)) != MAGIC:
+            raise RecordingError(f"{path}: not an MCAP file (bad magic)")
+        mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except BaseException:
+        fh.close()
+        raise
+    fh.close()
+    return mm, memoryview(mm)
 
 
-def scan(path: str | os.PathLike[str], result: ScanResult | None = None
-         ) -> Iterator[tuple[str, Any]]:
-    """Tolerant pass over an MCAP file; yields ``("schema"|"channel"|"message"|"metadata", obj)``.
+def scan(path: str | os.PathLike[str], result: ScanResult | None = None) -> Iterator[tuple[str, Any]]:
+    """Tolerant pass over an MCAP file; yields ``(kind, record)`` with ``mcap.records`` objects.
 
-    schema: ``(id, name, encoding, data)``; channel: ``(id, schema_id, topic, encoding, metadata)``;
-    message: ``(channel_id, sequence, log_time, publish_time, data)``; metadata: ``(name, dict)``.
-    Chunks are verified (CRC when non-zero) and their messages yielded only if the whole chunk is
-    intact. Raises RecordingError only if the file does not start with the MCAP magic.
+    kinds: ``"header"``, ``"schema"``, ``"channel"``, ``"message"``, ``"metadata"``, and from the
+    summary section ``"statistics"`` / ``"chunk_index"``. Messages come only from chunks whose
+    CRC (when non-zero) and decompression check. After damage the walk resynchronises on the next
+    plausible record; skipped bytes, corrupt chunks and a cut-off tail are recorded in ``result``.
+    Raises RecordingError only if the file is not MCAP (bad magic).
     """
     res = result if result is not None else ScanResult()
-    with open(path, "rb") as fh:
-        if fh.read(8) != fmt.MAGIC:
-            raise RecordingError(f"{path}: not an MCAP file (bad magic)")
-        yield from _scan_stream(fh, res)
-
-
-def _inner(op: int, body: memoryview) -> tuple[str, Any] | None:
-    if op == fmt.OP_MESSAGE:
-        cid, seq, lt, pt = struct.unpack_from("<HIQQ", body, 0)
-        return "message", (cid, seq, lt, pt, bytes(body[fmt.MESSAGE_FIXED:]))
-    if op == fmt.OP_SCHEMA:
-        (sid,) = struct.unpack_from("<H", body, 0)
-        name, o = _str(body, 2)
-        enc, o = _str(body, o)
-        (n,) = struct.unpack_from("<I", body, o)
-        return "schema", (sid, name, enc, bytes(body[o + 4:o + 4 + n]))
-    if op == fmt.OP_CHANNEL:
-        cid, sid = struct.unpack_from("<HH", body, 0)
-        topic, o = _str(body, 4)
-        enc, o = _str(body, o)
-        meta, o = _map(body, o)
-        return "channel", (cid, sid, topic, enc, meta)
-    if op == fmt.OP_METADATA:
-        name, o = _str(body, 0)
-        meta, o = _map(body, o)
-        return "metadata", (name, meta)
-    return None
-
-
-def _scan_stream(fh: BinaryIO, res: ScanResult) -> Iterator[tuple[str, Any]]:
-    while True:
-        pos = fh.tell()
-        head = fh.read(9)
-        if len(head) < 9:
-            if head:
-                res.truncated_at = pos
-            elif not res.complete:
-                res.truncated_at = pos
-            return
-        op, ln = struct.unpack("<BQ", head)
-        if op == 0 or ln > 1 << 40:  # zero fill or garbage after a crash
-            res.truncated_at = pos
-            return
-        body = fh.read(ln)
-        if len(body) < ln:
-            res.truncated_at = pos
-            return
-        mv = memoryview(body)
-        try:
-            if op == fmt.OP_HEADER:
-                res.profile, o = _str(mv, 0)
-                res.library, _ = _str(mv, o)
-            elif op == fmt.OP_FOOTER:
+    mm, buf = _open_buffer(path)
+    try:
+        for rec in _Walker(buf, res).walk(len(MAGIC)):
+            if isinstance(rec, Message):
+                yield "message", rec
+            elif isinstance(rec, Schema):
+                yield "schema", rec
+            elif isinstance(rec, Channel):
+                yield "channel", rec
+            elif isinstance(rec, Metadata):
+                if res.summary_offset is None:
+                    res.metadata[rec.name] = dict(rec.metadata)
+                yield "metadata", rec
+            elif isinstance(rec, Header):
+                res.profile, res.library = rec.profile, rec.library
+                yield "header", rec
+            elif isinstance(rec, DataEnd):
                 res.complete = True
-                return
-            elif op == fmt.OP_DATA_END:
-                res.complete = True  # the rest is the (redundant) summary
-                return
-            elif op == fmt.OP_CHUNK:
-                _, _, usize, crc = struct.unpack_from("<QQQI", mv, 0)
-                comp, o = _str(mv, 28)
-                (clen,) = struct.unpack_from("<Q", mv, o)
-                payload = bytes(mv[o + 8:o + 8 + clen])
-                try:
-                    raw = _decompress(comp, payload, usize)
-                    if len(raw) != usize or (crc and zlib.crc32(raw) != crc):
-                        raise ValueError("chunk size/CRC mismatch")
-                except Exception:  # corrupt chunk: skip it, keep going
-                    res.bad_chunks += 1
-                    continue
-                res.chunks += 1
-                for iop, ibody in _records(memoryview(raw)):
-                    item = _inner(iop, ibody)
-                    if item is not None:
-                        yield item
-            else:
-                item = _inner(op, mv)
-                if item is not None:
-                    if item[0] == "metadata":
-                        res.metadata[item[1][0]] = item[1][1]
-                    yield item
-        except (struct.error, ValueError, UnicodeDecodeError):
-            res.truncated_at = pos
-            return
+                res.summary_offset = -1  # set to the real offset below if needed; marks "in summary"
+            elif isinstance(rec, Footer):
+                res.complete = True
+            elif isinstance(rec, Statistics):
+                res.statistics = rec
+                yield "statistics", rec
+            elif isinstance(rec, ChunkIndex):
+                res.chunk_indexes.append(rec)
+                yield "chunk_index", rec
+        if not res.complete and res.truncated_at is None:
+            res.truncated_at, res.tail = len(buf), "ends after a complete record (no summary)"
+    finally:
+        del buf
+        mm.close()
 
 
 # ------------------------------------------------------------------ high-level reading
@@ -224,130 +416,122 @@ def _has_footer(path: str | os.PathLike[str]) -> bool:
             if fh.tell() < 8 + 37:
                 return False
             fh.seek(-8, os.SEEK_END)
-            return fh.read(8) == fmt.MAGIC
+            return fh.read(8) == MAGIC
     except OSError:
         return False
 
 
+def _summary(path: str | os.PathLike[str]) -> Summary | None:
+    """The summary of a complete file via ``mcap.reader``; None if absent or unreadable."""
+    if not _has_footer(path):
+        return None
+    try:
+        with open(path, "rb") as fh:
+            return make_reader(fh).get_summary()
+    except DECODE_ERRORS:
+        return None
+
+
 def channels(path: str | os.PathLike[str]) -> dict[str, ChannelInfo]:
-    """Topics of a recording (complete or truncated) -> ChannelInfo."""
+    """Topics of a recording (complete, truncated or damaged) -> ChannelInfo."""
+    summary = _summary(path)
+    if summary is not None and summary.channels:
+        return {ch.topic: _info(ch, summary.schemas.get(ch.schema_id)) for ch in summary.channels.values()}
     out: dict[str, ChannelInfo] = {}
-    if _has_footer(path):
-        try:
-            from mcap.reader import make_reader
-            with open(path, "rb") as fh:
-                summary = make_reader(fh).get_summary()
-            if summary is not None:
-                for ch in summary.channels.values():
-                    sc = summary.schemas.get(ch.schema_id)
-                    out[ch.topic] = ChannelInfo(ch.id, ch.topic, sc.name if sc else "", ch.message_encoding,
-                                                sc.encoding if sc else "", bytes(sc.data) if sc else b"",
-                                                dict(ch.metadata))
-                return out
-        except Exception:  # fall back to scanning
-            out.clear()
-    schemas: dict[int, tuple[str, str, bytes]] = {}
-    for kind, obj in scan(path):
-        info = _track_definition(kind, obj, schemas)
+    defs = _Definitions()
+    for kind, rec in scan(path):
+        info = defs.add(kind, rec)
         if info is not None:
-            out[info.topic] = info
+            out.setdefault(info.topic, info)
     return out
 
 
-def _track_definition(kind: str, obj: tuple, schemas: dict[int, tuple[str, str, bytes]]
-                      ) -> ChannelInfo | None:
-    """Record a scanned schema in ``schemas``; turn a scanned channel into its ChannelInfo."""
-    if kind == "schema":
-        schemas[obj[0]] = (obj[1], obj[2], obj[3])
-    elif kind == "channel":
-        cid, sid, topic, enc, meta = obj
-        name, senc, sdata = schemas.get(sid, ("", "", b""))
-        return ChannelInfo(cid, topic, name, enc, senc, sdata, meta)
-    return None
+class _Definitions:
+    """Schemas and channels met in a scan, in any order (a channel may precede its schema)."""
+
+    def __init__(self) -> None:
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.infos: dict[int, ChannelInfo] = {}
+
+    def add(self, kind: str, rec: Any) -> ChannelInfo | None:
+        if kind == "schema":
+            self.schemas.setdefault(rec.id, rec)
+            for cid, ch in self.channels.items():
+                if ch.schema_id == rec.id and not self.infos[cid].msg_type:
+                    self.infos[cid] = _info(ch, rec)
+        elif kind == "channel" and rec.id not in self.channels:
+            self.channels[rec.id] = rec
+            self.infos[rec.id] = _info(rec, self.schemas.get(rec.schema_id))
+            return self.infos[rec.id]
+        return None
 
 
 def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
-    """Recorded messages as RawMessage (CDR bytes), log-time order if the file is complete."""
+    """Recorded messages as RawMessage (CDR bytes); log-time order if the file is complete.
+
+    Complete files: ``_read_raw_chunked`` (chunk + message indexes); files without a usable
+    summary (``.part``, damaged): the tolerant ``scan`` in file order.
+    """
     want = set(topics) if topics is not None else None
-    if _has_footer(path):
-        try:
-            yield from _read_raw_chunked(path, want)
-            return
-        except _FallbackError:
-            pass
-        try:
-            yield from _read_raw_indexed(path, want)
-            return
-        except _FallbackError:
-            pass
-    yield from _read_raw_scan(path, want)
+    summary = _summary(path)
+    if summary is None or not summary.chunk_indexes:
+        yield from _read_raw_scan(path, want)
+    elif summary.statistics is None or summary.statistics.chunk_count != len(summary.chunk_indexes):
+        yield from _read_raw_library(path, summary, want)  # a summary we did not write: let mcap do it
+    else:
+        yield from _read_raw_chunked(path, summary, want)
 
 
-class _FallbackError(Exception):
-    pass
+def _damaged(path: str | os.PathLike[str], exc: BaseException) -> RecordingError:
+    return RecordingError(f"{path}: damaged recording ({exc}); recover it with: "
+                          f"python -m drillsim_ros replay --recover {path} OUT.mcap")
 
 
-def _read_raw_indexed(path: str | os.PathLike[str], want: set[str] | None) -> Iterator[RawMessage]:
-    from mcap.reader import make_reader
-    infos: dict[int, ChannelInfo] = {}
-    first = True
+def _read_raw_library(path: str | os.PathLike[str], summary: Summary, want: set[str] | None
+                      ) -> Iterator[RawMessage]:
+    """Log-time order by ``mcap``'s ``SeekingReader.iter_messages``."""
+    infos = {ch.id: _info(ch, summary.schemas.get(ch.schema_id)) for ch in summary.channels.values()}
     with open(path, "rb") as fh:
         try:
-            reader = make_reader(fh)
-            it = reader.iter_messages(topics=sorted(want) if want is not None else None,
-                                      log_time_order=True)
-            for sc, ch, m in it:
-                first = False
-                info = infos.get(ch.id)
-                if info is None:
-                    info = infos[ch.id] = ChannelInfo(
-                        ch.id, ch.topic, sc.name if sc else "", ch.message_encoding,
-                        sc.encoding if sc else "", bytes(sc.data) if sc else b"", dict(ch.metadata))
-                yield RawMessage(info, m.sequence, m.log_time, m.publish_time, bytes(m.data))
-        except Exception as exc:
-            if first:
-                raise _FallbackError() from exc
-            raise RecordingError(f"{path}: {exc}") from exc
+            for _, ch, m in make_reader(fh).iter_messages(topics=sorted(want) if want is not None else None,
+                                                          log_time_order=True):
+                yield RawMessage(infos[ch.id], m.sequence, m.log_time, m.publish_time, m.data)
+        except DECODE_ERRORS as exc:
+            raise _damaged(path, exc) from exc
 
 
-def _chunk_messages(fh: BinaryIO, ci: Any, wanted: dict[int, ChannelInfo]
+def _chunk_messages(fh: Any, ci: ChunkIndex, wanted: dict[int, ChannelInfo]
                     ) -> Iterator[tuple[int, int, int, int, bytes]]:
     """(log_time, channel_id, sequence, publish_time, data) of one chunk in log-time order.
 
-    The order comes from the chunk's message index records (vectorised; ties keep file order),
-    or from one pass over the record headers if the file has no message indexes. Messages are
-    then decoded one at a time, so a large chunk costs no stall.
+    The order comes from the chunk's message index records, sorted vectorised (ties keep file
+    order), or from one pass over the record heads if the file has none; messages are then cut
+    out of the decompressed chunk one at a time. The index bodies are parsed here with numpy
+    because ``records.MessageIndex.read`` costs two ``read8`` calls per message.
     """
     import numpy as np
 
-    fh.seek(ci.chunk_start_offset)
-    op, ln = struct.unpack("<BQ", fh.read(9))
-    if op != fmt.OP_CHUNK:
-        raise RecordingError(f"no chunk at offset {ci.chunk_start_offset}")
-    mv = memoryview(fh.read(ln))
-    _, _, usize, crc = struct.unpack_from("<QQQI", mv, 0)
-    comp, o = _str(mv, 28)
-    (clen,) = struct.unpack_from("<Q", mv, o)
-    raw = _decompress(comp, bytes(mv[o + 8:o + 8 + clen]), usize)
-    if len(raw) != usize or (crc and zlib.crc32(raw) != crc):
-        raise RecordingError(f"chunk at offset {ci.chunk_start_offset}: size/CRC mismatch")
+    fh.seek(ci.chunk_start_offset + 9)
+    chunk = Chunk.read(ReadDataStream(fh))
+    raw = breakup_data(chunk)
     pairs = []
     if ci.message_index_offsets:
         for cid, off in ci.message_index_offsets.items():
             if cid not in wanted:
                 continue
             fh.seek(off)
-            iop, iln = struct.unpack("<BQ", fh.read(9))
-            body = fh.read(iln)
-            if iop != fmt.OP_MESSAGE_INDEX or len(body) != iln:
+            op, ln = struct.unpack("<BQ", fh.read(9))
+            body = fh.read(ln)
+            if op != Opcode.MESSAGE_INDEX or len(body) != ln or ln < 6:
                 raise RecordingError(f"bad message index at offset {off}")
             (n,) = struct.unpack_from("<I", body, 2)
             pairs.append(np.frombuffer(body, dtype="<u8", count=n // 8, offset=6).reshape(-1, 2))
     else:
         rows, pos = [], 0
-        while pos + 9 + fmt.MESSAGE_FIXED <= usize:
+        while pos + 9 + _MESSAGE_FIXED <= len(raw):
             rop, rln = struct.unpack_from("<BQ", raw, pos)
-            if rop == fmt.OP_MESSAGE:
+            if rop == Opcode.MESSAGE:
                 cid, lt = struct.unpack_from("<H4xQ", raw, pos + 9)
                 if cid in wanted:
                     rows.append((lt, pos))
@@ -358,94 +542,105 @@ def _chunk_messages(fh: BinaryIO, ci: Any, wanted: dict[int, ChannelInfo]
         return
     allp = np.concatenate(pairs)
     order = np.lexsort((allp[:, 1], allp[:, 0]))
-    unpack = struct.Struct("<BQHIQQ").unpack_from
+    unpack = _MESSAGE_HEAD.unpack_from
     for off in allp[order, 1].tolist():
         _, rln, cid, seq, lt, pt = unpack(raw, off)
-        yield lt, cid, seq, pt, raw[off + 9 + fmt.MESSAGE_FIXED:off + 9 + rln]
+        yield lt, cid, seq, pt, raw[off + 9 + _MESSAGE_FIXED:off + 9 + rln]
 
 
-def _read_raw_chunked(path: str | os.PathLike[str], want: set[str] | None) -> Iterator[RawMessage]:
-    """Log-time-ordered read of a complete chunked file via its chunk and message indexes.
+def breakup_data(chunk: Chunk) -> bytes:
+    """Decompressed, CRC-checked data of a chunk (what ``get_chunk_data_stream`` does, as bytes)."""
+    if chunk.compression == "zstd":
+        raw = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+        raw = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        raw = chunk.data
+    else:
+        raise RecordingError(f"unsupported chunk compression {chunk.compression!r}")
+    crc = chunk.uncompressed_crc
+    if len(raw) != chunk.uncompressed_size or (crc and zlib.crc32(raw) != crc):
+        raise RecordingError("chunk size/CRC mismatch")
+    return raw
+
+
+def _read_raw_chunked(path: str | os.PathLike[str], summary: Summary, want: set[str] | None
+                      ) -> Iterator[RawMessage]:
+    """Log-time-ordered read of a complete file via its chunk and message indexes.
 
     Chunks are opened lazily in order of their start time and merged (k-way) where they overlap.
+    Kept instead of ``SeekingReader.iter_messages(log_time_order=True)`` because it is 6x faster
+    (bench/bench_recording.py, 2 kHz sim-like recording: 1.9 vs 11.4 µs per message), which is
+    what replay at 2 kHz and the diagnosis of long records pay.
     """
     import heapq
 
-    from mcap.reader import make_reader
-
+    infos = {ch.id: _info(ch, summary.schemas.get(ch.schema_id)) for ch in summary.channels.values()
+             if want is None or ch.topic in want}
+    chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
     with open(path, "rb") as fh:
         try:
-            summary = make_reader(fh).get_summary()
-        except Exception as exc:
-            raise _FallbackError() from exc
-        if (summary is None or not summary.chunk_indexes or summary.statistics is None
-                or summary.statistics.chunk_count != len(summary.chunk_indexes)):
-            raise _FallbackError()
-        infos: dict[int, ChannelInfo] = {}
-        for ch in summary.channels.values():
-            if want is not None and ch.topic not in want:
-                continue
-            sc = summary.schemas.get(ch.schema_id)
-            infos[ch.id] = ChannelInfo(ch.id, ch.topic, sc.name if sc else "", ch.message_encoding,
-                                       sc.encoding if sc else "", bytes(sc.data) if sc else b"",
-                                       dict(ch.metadata))
-        chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
-        cursors: list[tuple[int, int, Any, Iterator]] = []  # (next log time, chunk order, item, iterator)
-        i = 0
-        while True:
-            # open every chunk that may hold a message earlier than the earliest pending one
-            while i < len(chunks) and (not cursors or chunks[i].message_start_time <= cursors[0][0]):
-                it = _chunk_messages(fh, chunks[i], infos)
-                first = next(it, None)
-                if first is not None:
-                    heapq.heappush(cursors, (first[0], i, first, it))
-                i += 1
-            if not cursors:
-                break
-            _, ci, m, it = cursors[0]
-            nxt = next(it, None)
-            if nxt is None:
-                heapq.heappop(cursors)
-            else:
-                heapq.heapreplace(cursors, (nxt[0], ci, nxt, it))
-            yield RawMessage(infos[m[1]], m[2], m[0], m[3], m[4])
+            cursors: list[tuple[int, int, Any, Iterator]] = []  # (next log time, chunk order, item, iterator)
+            i = 0
+            while True:
+                # open every chunk that may hold a message earlier than the earliest pending one
+                while i < len(chunks) and (not cursors or chunks[i].message_start_time <= cursors[0][0]):
+                    it = _chunk_messages(fh, chunks[i], infos)
+                    first = next(it, None)
+                    if first is not None:
+                        heapq.heappush(cursors, (first[0], i, first, it))
+                    i += 1
+                if not cursors:
+                    break
+                _, ci, m, it = cursors[0]
+                nxt = next(it, None)
+                if nxt is None:
+                    heapq.heappop(cursors)
+                else:
+                    heapq.heapreplace(cursors, (nxt[0], ci, nxt, it))
+                yield RawMessage(infos[m[1]], m[2], m[0], m[3], m[4])
+        except (*DECODE_ERRORS, RecordingError) as exc:
+            raise _damaged(path, exc) from exc
 
 
 def _read_raw_scan(path: str | os.PathLike[str], want: set[str] | None) -> Iterator[RawMessage]:
-    schemas: dict[int, tuple[str, str, bytes]] = {}
-    infos: dict[int, ChannelInfo] = {}
-    for kind, obj in scan(path):
+    defs = _Definitions()
+    for kind, rec in scan(path):
         if kind == "message":
-            info = infos.get(obj[0])
+            info = defs.infos.get(rec.channel_id)
             if info is None or (want is not None and info.topic not in want):
                 continue
-            yield RawMessage(info, obj[1], obj[2], obj[3], obj[4])
+            yield RawMessage(info, rec.sequence, rec.log_time, rec.publish_time, rec.data)
         else:
-            chan = _track_definition(kind, obj, schemas)
-            if chan is not None:
-                infos[chan.id] = chan
+            defs.add(kind, rec)
 
 
 def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None
                   ) -> Iterator[tuple[str, str, int, Any]]:
     """``(topic, msg_type, log_time_ns, msg)`` with msg deserialised into its rclpy class.
 
-    Works on complete files and on truncated ``.part`` files (their complete chunks).
-    Raises ImportError if a recorded type is not installed, RecordingError for non-MCAP input.
+    Works on complete files and on truncated ``.part`` files (their complete chunks). Raises
+    RecordingError for non-MCAP input or a topic that is not ROS 2 CDR (e.g. JSON messages),
+    ImportError if a recorded type is not installed.
     """
-    classes: dict[str, type] = {}
+    classes: dict[int, type] = {}
     for m in read_raw(path, topics):
-        t = m.channel.msg_type
-        cls = classes.get(t)
+        ch = m.channel
+        cls = classes.get(ch.id)
         if cls is None:
-            cls = classes[t] = message_class(t)
-        yield m.channel.topic, t, m.log_time_ns, deserialize_message(m.data, cls)
+            if not ch.is_ros2:
+                raise RecordingError(
+                    f"{path}: topic {ch.topic} holds {ch.message_encoding or 'unknown'}-encoded messages "
+                    f"(schema encoding {ch.schema_encoding or 'none'}), not ROS 2 CDR")
+            cls = classes[ch.id] = message_class(ch.msg_type)
+        yield ch.topic, ch.msg_type, m.log_time_ns, deserialize_message(m.data, cls)
 
 
 # ------------------------------------------------------------------ recovery
 @dataclass
 class RecoveryReport:
-    """What ``recover`` kept: messages and chunks, and where the input was cut."""
+    """What ``recover`` kept, and what it could not (messages, topics, times in ns)."""
     messages: int
     chunks: int
     bad_chunks: int
@@ -454,56 +649,175 @@ class RecoveryReport:
     topics: dict[str, int]
     start_ns: int
     end_ns: int
+    tail: str = ""
+    damage: list[Damage] = field(default_factory=list)
+    lost_by_topic: dict[str, int] = field(default_factory=dict)  # known losses per topic
+    lost_ranges_ns: list[tuple[int, int]] = field(default_factory=list)  # log-time ranges hit
+    lost_unknown: bool = False  # damage whose message count cannot be known
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def damaged(self) -> bool:
+        """The input had damage (beyond a cut-off tail) or messages are known to be lost."""
+        return bool(self.damage or self.bad_chunks or self.lost_by_topic or self.lost_unknown)
+
+    @property
+    def lost_messages(self) -> int:
+        return sum(self.lost_by_topic.values())
+
+    def lines(self) -> list[str]:
+        """Human-readable report."""
+        span = (self.end_ns - self.start_ns) / 1e9 if self.messages else 0.0
+        out = [f"recovered {self.messages} messages in {self.chunks} chunks ({span:.3f} s)"]
+        for t, n in self.topics.items():
+            out.append(f"  {t}: {n}")
+        if self.input_complete:
+            out.append("input: complete file (summary present)")
+        elif self.truncated_at is not None:
+            out.append(f"input: ends at byte {self.truncated_at} ({self.tail}): the recording was not "
+                       "finished; what was never written cannot be recovered")
+        for d in self.damage:
+            out.append(f"DAMAGE bytes {d.start}-{d.end}: {d.reason}")
+        if self.bad_chunks:
+            out.append(f"DAMAGE {self.bad_chunks} corrupt chunk(s) skipped")
+        if self.lost_by_topic:
+            out.append(f"LOST {self.lost_messages} messages: "
+                       + ", ".join(f"{t} {n}" for t, n in self.lost_by_topic.items()))
+        for a, b in self.lost_ranges_ns:
+            out.append(f"LOST log time {a / 1e9:.6f}-{b / 1e9:.6f} s")
+        if self.lost_unknown:
+            out.append("LOST an unknown number of messages in the damaged bytes")
+        out.extend(f"note: {n}" for n in self.notes)
+        return out
 
 
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
-            chunk_size: int = 768 * 1024) -> RecoveryReport:
-    """Rewrite every intact message of ``src`` (typically a ``.part`` after a crash) into ``dst``.
+            chunk_size: int = 768 * 1024, overwrite: bool = False) -> RecoveryReport:
+    """Rewrite every intact message of ``src`` (a ``.part`` after a crash, or a damaged file) into ``dst``.
 
     Schemas, channels (with their QoS/type-hash metadata) and message times/sequences are kept;
-    a new summary and rosbag2 metadata record are written. ``dst`` is written under
-    ``dst.part`` and renamed when complete. Raises RecordingError if ``src`` is not MCAP or
-    ValueError if ``src`` and ``dst`` are the same file.
+    definitions are taken from wherever they survive (data section, inside chunks, the summary).
+    A new summary and rosbag2 metadata record are written; ``dst`` is written as ``dst.part`` and
+    renamed when complete. The report says what was lost (``RecoveryReport.damaged``). Raises
+    RecordingError if ``src`` is not MCAP, if ``dst`` exists (unless ``overwrite``) or is ``src``.
     """
     from .writer import McapRecorder
 
     src, dst = Path(src), Path(dst)
-    if src.resolve() == dst.resolve():
-        raise ValueError("recover: output must differ from input")
-    with open(src, "rb") as fh:  # fail before creating any output
-        if fh.read(8) != fmt.MAGIC:
-            raise RecordingError(f"{src}: not an MCAP file (bad magic)")
+    if dst.exists() and src.resolve() == dst.resolve():
+        raise RecordingError("recover: output must differ from input")
+    _open_buffer(src)[0].close()  # fail before creating any output
     res = ScanResult()
-    schemas: dict[int, tuple[str, str, bytes]] = {}
-    topics: dict[int, str] = {}
-    counts: dict[str, int] = {}
+    defs = _Definitions()
+    summary = _summary(src)  # copies of every schema/channel, and the expected counts
+    if summary is not None:
+        for sc in summary.schemas.values():
+            defs.add("schema", sc)
+    counts: dict[int, int] = {}
+    pending: dict[int, list[Message]] = {}  # messages whose channel record is not known yet
     t0, t1, n = -1, 0, 0
     tmp = dst.with_name(dst.name + ".part")
     if tmp.resolve() == src.resolve():
         tmp = dst.with_name(dst.name + ".recovering")
-    w = McapRecorder(dst, flush_interval_s=60.0, chunk_size=chunk_size, fsync=False, part_path=tmp)
+    w = McapRecorder(dst, flush_interval_s=60.0, chunk_size=chunk_size, fsync=False, part_path=tmp,
+                     overwrite=overwrite)
+    declared: set[int] = set()
+
+    def declare(cid: int) -> bool:
+        if cid in declared:
+            return True
+        info = defs.infos.get(cid)
+        if info is None or not info.msg_type:
+            return False
+        w.add_channel_raw(info.topic, info.msg_type, info.schema_encoding, info.schema_data,
+                          info.message_encoding, info.metadata)
+        declared.add(cid)
+        counts.setdefault(cid, 0)
+        return True
+
+    def put(m: Message) -> None:
+        nonlocal t0, t1, n
+        w.write(defs.infos[m.channel_id].topic, m.data, m.log_time, m.publish_time)
+        counts[m.channel_id] += 1
+        n += 1
+        t0 = m.log_time if t0 < 0 else min(t0, m.log_time)
+        t1 = max(t1, m.log_time)
+
     try:
-        for kind, obj in scan(src, res):
+        for kind, rec in scan(src, res):
             if kind == "message":
-                topic = topics.get(obj[0])
-                if topic is None:
-                    continue
-                w.write(topic, obj[4], obj[2], obj[3])
-                counts[topic] += 1
-                n += 1
-                t0 = obj[2] if t0 < 0 else min(t0, obj[2])
-                t1 = max(t1, obj[2])
-            elif kind == "schema":
-                schemas[obj[0]] = (obj[1], obj[2], obj[3])
-            elif kind == "channel":
-                cid, sid, topic, enc, meta = obj
-                if cid in topics:
-                    continue
-                name, senc, sdata = schemas.get(sid, ("", "", b""))
-                w.add_channel_raw(topic, name, senc, sdata, enc, meta)
-                topics[cid] = topic
-                counts.setdefault(topic, 0)
+                if declare(rec.channel_id):
+                    put(rec)
+                else:
+                    pending.setdefault(rec.channel_id, []).append(rec)
+            elif kind in ("schema", "channel"):
+                defs.add(kind, rec)
+        if summary is not None:
+            for ch in summary.channels.values():
+                defs.add("channel", ch)
+        for cid in list(pending):
+            if declare(cid):
+                for m in pending.pop(cid):
+                    put(m)
     finally:
         w.close()
-    return RecoveryReport(n, res.chunks, res.bad_chunks, res.truncated_at, res.complete, counts,
-                          max(t0, 0), t1)
+    return _report(res, defs, summary, counts, pending, n, t0, t1)
+
+
+def _report(res: ScanResult, defs: _Definitions, summary: Summary | None, counts: dict[int, int],
+            pending: dict[int, list[Message]], n: int, t0: int, t1: int) -> RecoveryReport:
+    def name(cid: int) -> str:
+        info = defs.infos.get(cid)
+        return info.topic if info is not None else f"<channel {cid}, record lost>"
+
+    rep = RecoveryReport(n, res.chunks, len(res.bad_chunks), res.truncated_at, res.complete,
+                         {name(c): k for c, k in counts.items()}, max(t0, 0), t1, tail=res.tail,
+                         damage=list(res.damage))
+    lost: dict[int, int] = {}
+    for cid, msgs in pending.items():
+        lost[cid] = lost.get(cid, 0) + len(msgs)
+        rep.lost_ranges_ns.append((min(m.log_time for m in msgs), max(m.log_time for m in msgs)))
+        rep.notes.append(f"channel {cid}: its channel/schema record is damaged and has no other copy; "
+                         f"{len(msgs)} intact messages cannot be given a topic/type")
+    stats = res.statistics or (summary.statistics if summary is not None else None)
+    if stats is not None and stats.channel_message_counts:  # exact per-topic loss from the summary
+        for cid, expect in stats.channel_message_counts.items():
+            missing = expect - counts.get(cid, 0) - len(pending.get(cid, []))
+            if missing > 0:
+                lost[cid] = lost.get(cid, 0) + missing
+    else:  # from the message indexes that follow each corrupt chunk
+        for bad in res.bad_chunks:
+            for mi in bad.indexes:
+                lost[mi.channel_id] = lost.get(mi.channel_id, 0) + len(mi.records)
+        if any(not b.indexes for b in res.bad_chunks) or any(
+                d.reason.startswith(("unreadable", "record length")) for d in res.damage):
+            rep.lost_unknown = True
+    for bad in res.bad_chunks:
+        rep.lost_ranges_ns.append((bad.start_ns, bad.end_ns))
+    chunk_indexes = res.chunk_indexes or (summary.chunk_indexes if summary is not None else [])
+    for ci in chunk_indexes:  # chunks the summary knows that the walk did not read intact
+        if ci.chunk_start_offset not in res.good_chunk_offsets and not any(
+                b.offset == ci.chunk_start_offset for b in res.bad_chunks):
+            rep.lost_ranges_ns.append((ci.message_start_time, ci.message_end_time))
+    rep.lost_ranges_ns = _merge(rep.lost_ranges_ns)
+    rep.lost_by_topic = {name(c): k for c, k in sorted(lost.items()) if k > 0}
+    if stats is not None and not lost:
+        rep.lost_unknown = False
+    if res.damage and not rep.lost_by_topic and not rep.lost_unknown:
+        rep.notes.append("every message the summary lists was recovered; damaged records were "
+                         "replaced by their copies")
+    return rep
+
+
+def _merge(ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    for a, b in sorted(ranges):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(b, out[-1][1]))
+        else:
+            out.append((a, b))
+    return out
+
+
+__all__ = ["BadChunk", "ChannelInfo", "Damage", "RawMessage", "RecoveryReport", "ScanResult", "channels",
+           "read_messages", "read_raw", "recover", "scan"]

@@ -1,6 +1,7 @@
 """Crash-tolerant MCAP recorder writing what ``ros2 bag record -s mcap`` (Jazzy) writes.
 
-File layout (https://mcap.dev/spec, profile ``ros2``):
+File layout (https://mcap.dev/spec, profile ``ros2``); every record is encoded by the ``mcap``
+package (``mcap.records`` + ``RecordBuilder``) except the per-message head (see ``MESSAGE_HEAD``):
 
 - Header ``profile="ros2"``, library ``drillsim_ros <version>``.
 - Schema per message type: name ``pkg/msg/Name``, encoding ``ros2msg``, data = complete
@@ -14,6 +15,11 @@ File layout (https://mcap.dev/spec, profile ``ros2``):
   ``BagMetadata`` YAML, version 9, ``ros_distro: jazzy``), Data End, then the summary (schemas,
   channels, statistics, chunk indexes, metadata index, summary offsets) and the footer.
 
+Why not ``mcap.writer.Writer``: it puts schemas/channels inside the open chunk (lost with a
+truncated tail), seals chunks by size only (no timed flush + fsync) and writes on the caller's
+thread. What is kept by hand: the timed chunk seal + fsync, the ``.part`` rename, schemas/channels
+outside chunks, and the message head packed in ``write()`` (tested against ``records.Message``).
+
 Time convention: ``log_time`` is the caller's timestamp in ns (the sim node passes the sim-clock
 time at which the message is published, i.e. ``/clock``, not the wall clock); ``publish_time``
 defaults to ``log_time``. ``sequence`` is a per-channel counter starting at 1.
@@ -23,17 +29,22 @@ Durability: the file is ``<path>.part`` until ``close()`` renames it to ``<path>
 so a SIGKILL or power loss loses at most about ``flush_interval_s`` of messages; the ``.part``
 file is then recovered with ``python -m drillsim_ros replay --recover IN.mcap.part OUT.mcap``
 (``reader.recover``). A ``.part`` left by an earlier crash is never overwritten: it is moved to
-``<path>.part.N`` (with a warning). An existing ``<path>`` is replaced when the recording closes.
+``<path>.part.N`` (with a warning). An existing finished ``<path>`` is refused (RecordingError)
+unless ``overwrite=True``; a directory ``path`` records to a timestamped file inside it
+(``paths.resolve_record_path``).
 
-Threading: ``write()`` only serialises the message and appends one record to an in-memory chunk
-under a short lock (a few µs; no I/O, no compression). A daemon writer thread compresses, writes
-and fsyncs. I/O failures never raise in ``write()``: they set ``error`` and the messages that can
-no longer be stored are counted in ``dropped``.
+Threading and failures: ``write()`` only serialises the message and appends one record to an
+in-memory chunk under a short lock (a few µs; no I/O, no compression). A daemon writer thread
+compresses, writes and fsyncs. When writing fails (disk full, file-size limit, I/O error)
+``error`` becomes a ``RecordingWriteError`` at once (not at close), ``messages_lost`` counts every
+message not stored since (including those written but not yet confirmed by a flush), ``write()``
+keeps returning without raising, and ``close()`` raises the error.
 """
 
 from __future__ import annotations
 
 import atexit
+import errno
 import os
 import struct
 import sys
@@ -42,26 +53,51 @@ import time
 import warnings
 import zlib
 from array import array
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
+from mcap.writer import MCAP0_MAGIC
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
 
-from . import mcap_format as fmt
-from .qos import qos_yaml
+from .errors import RecordingError, RecordingWriteError
+from .paths import PART_SUFFIX, resolve_record_path
+from .qos import qos_yaml, to_yaml
 from .schemas import full_definition, message_class, normalize_type, type_hash
 
 ROS_DISTRO = "jazzy"
+MAGIC = MCAP0_MAGIC
+# The one record packed by hand, on the caller's thread: opcode u8, record length u64, channel_id
+# u16, sequence u32, log_time u64, publish_time u64, then the data — the bytes
+# ``records.Message(...).write`` produces (tested), at one struct call instead of six writes.
+MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+MESSAGE_FIXED = 22  # body bytes before the message data
+_OP_MESSAGE = int(Opcode.MESSAGE)
 _F64 = struct.Struct("<d")
-_LITTLE = sys.byteorder == "little"
-_HEAD, _OP_MESSAGE, _FIXED = fmt.MESSAGE_HEAD, fmt.OP_MESSAGE, fmt.MESSAGE_FIXED
-_CDR_LE = b"\x00\x01\x00\x00"  # CDR little-endian encapsulation header
-
-
 _II = struct.Struct("<iI")
+_LITTLE = sys.byteorder == "little"
+_CDR_LE = b"\x00\x01\x00\x00"  # CDR little-endian encapsulation header
 
 
 def _encode_float64(msg: Any) -> bytes:
@@ -75,7 +111,16 @@ def _encode_clock(msg: Any) -> bytes:
 
 # byte-identical to rclpy.serialization.serialize_message for these fixed-layout types (tested),
 # 3-5x cheaper; everything else goes through serialize_message
-_FAST_ENCODERS = {"std_msgs/msg/Float64": _encode_float64, "rosgraph_msgs/msg/Clock": _encode_clock}
+_FAST_ENCODERS: dict[str, Callable[[Any], bytes]] = {
+    "std_msgs/msg/Float64": _encode_float64, "rosgraph_msgs/msg/Clock": _encode_clock}
+
+
+def encode_records(*records: McapRecord) -> bytes:
+    """Wire bytes of MCAP records (``mcap.records`` encoders)."""
+    b = RecordBuilder()
+    for r in records:
+        r.write(b)
+    return b.end()
 
 
 def _library() -> str:
@@ -86,17 +131,12 @@ def _library() -> str:
     return f"drillsim_ros {__version__} (rosbag2_storage_mcap layout)"
 
 
-def _compressor(kind: str):  # -> Callable[[bytes], bytes]
+def _compressor(kind: str) -> Callable[[bytes], bytes]:
     if kind == "":
-        return lambda b: b
+        return bytes
     if kind == "zstd":
-        try:
-            import zstandard
-            c = zstandard.ZstdCompressor(level=3)
-            return c.compress
-        except ImportError:  # pragma: no cover - mcap's reader needs zstandard anyway
-            from backports import zstd
-            return lambda b: zstd.compress(b, level=3)
+        import zstandard  # a dependency of mcap's reader as well
+        return zstandard.ZstdCompressor(level=3).compress
     if kind == "lz4":
         import lz4.frame
         return lz4.frame.compress
@@ -109,8 +149,9 @@ class _Channel:
     topic: str
     msg_type: str
     cls: type | None
-    encode: Any  # msg -> CDR bytes
+    encode: Callable[[Any], bytes]  # msg -> CDR bytes
     seq: int = 0  # messages accepted (the MCAP sequence is this modulo 2**32)
+    stored: int = 0  # messages in chunks written to the file
 
 
 @dataclass
@@ -123,7 +164,7 @@ class _Chunk:
 
 @dataclass
 class RecorderStats:
-    """Counters of a McapRecorder (messages, bytes written, chunks, dropped messages)."""
+    """Counters of a McapRecorder (messages accepted, lost, chunks, bytes written, backlog)."""
     messages: int
     dropped: int
     chunks: int
@@ -134,23 +175,27 @@ class RecorderStats:
 class McapRecorder:
     """Record rclpy messages to ``path`` (an MCAP file rosbag2/rosbags/mcap_ros2 can read).
 
-    Parameters: ``flush_interval_s`` (s) — maximum age of buffered data before it is written
-    and fsync'ed; ``chunk_size`` (bytes, uncompressed) — a chunk is also closed when it gets this
-    large; ``compression`` ``"zstd"`` (default), ``"lz4"`` or ``""``; ``fsync`` (default True);
-    ``max_pending_bytes`` — backlog beyond which new messages are dropped (counted) instead of
-    growing memory without bound; ``part_path`` — temporary name (default ``<path>.part``).
+    Parameters: ``path`` — a file, or a directory (then ``drillsim_<UTC time>.mcap`` inside it);
+    ``flush_interval_s`` (s) — maximum age of buffered data before it is written and fsync'ed;
+    ``chunk_size`` (bytes, uncompressed) — a chunk is also closed when it gets this large;
+    ``compression`` ``"zstd"`` (default), ``"lz4"`` or ``""``; ``fsync`` (default True);
+    ``max_pending_bytes`` — backlog beyond which new messages are dropped (counted in
+    ``messages_lost``, reported in ``error``) instead of growing memory without bound;
+    ``part_path`` — temporary name (default ``<path>.part``); ``overwrite`` — replace an existing
+    finished recording at ``path`` (default: refuse with RecordingError).
     """
 
     def __init__(self, path: str | os.PathLike[str], flush_interval_s: float = 1.0, *,
                  chunk_size: int = 768 * 1024, compression: str = "zstd", fsync: bool = True,
                  max_pending_bytes: int = 256 * 1024 * 1024, custom_data: Mapping[str, str] | None = None,
-                 part_path: str | os.PathLike[str] | None = None):
+                 part_path: str | os.PathLike[str] | None = None, overwrite: bool = False):
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
         if chunk_size <= 0:
             raise ValueError(f"chunk_size must be > 0, got {chunk_size!r}")
-        self.path = Path(path)
-        self.part_path = Path(part_path) if part_path else self.path.with_name(self.path.name + ".part")
+        self.path = resolve_record_path(path, overwrite=overwrite)
+        self.overwrite = bool(overwrite)
+        self.part_path = Path(part_path) if part_path else self.path.with_name(self.path.name + PART_SUFFIX)
         self.flush_interval_s = float(flush_interval_s)
         self.chunk_size = int(chunk_size)
         self.compression = compression
@@ -158,11 +203,11 @@ class McapRecorder:
         self._fsync = fsync
         self._max_pending = int(max_pending_bytes)
         self.custom_data = dict(custom_data or {})
-        self.error: BaseException | None = None
+        self._error: RecordingError | None = None
+        self._io_failed = False  # the file can no longer be written (vs. messages dropped by backlog)
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.moved_aside: Path | None = None
-        if self.part_path.exists():  # left by a crashed run: keep it for recovery, never overwrite
+        if self.part_path.is_file():  # left by a crashed run: keep it for recovery, never overwrite
             n = 1
             while self.part_path.with_name(f"{self.part_path.name}.{n}").exists():
                 n += 1
@@ -171,26 +216,31 @@ class McapRecorder:
             warnings.warn(f"{self.part_path} existed (crashed recording?); moved to {self.moved_aside}; "
                           "recover it with: python -m drillsim_ros replay --recover "
                           f"{self.moved_aside} OUT.mcap", stacklevel=2)
-        self._fh = open(self.part_path, "wb")  # closed in close()
-        self._pos = 0
-        self._emit(fmt.MAGIC + fmt.header("ros2", _library()))
-        self._fh.flush()  # a .part file is a valid MCAP prefix from the start
+        try:
+            self._fh = open(self.part_path, "xb")  # closed in close()
+            self._pos = 0
+            self._emit(MAGIC + encode_records(Header(profile=Profile.ROS2, library=_library())))
+            self._fh.flush()  # a .part file is a valid MCAP prefix from the start
+        except OSError as exc:
+            raise RecordingWriteError(f"cannot record to {self.part_path}: {exc.strerror or exc}") from exc
 
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._chunk = _Chunk()
-        self._outbox: list[Any] = []  # bytes (raw records) or _Chunk, in file order
+        self._outbox: list[Any] = []  # bytes (raw records), _Chunk or threading.Event, in file order
         self._pending = 0
         self._reject = False  # closing, failed or backlog too large: write() drops (counted)
         self._closing = False
         self._closed = False
         self._close_lock = threading.Lock()
         self._channels: dict[str, _Channel] = {}
-        self._schemas: dict[str, tuple[int, bytes]] = {}  # type -> (id, schema record)
-        self._channel_records: list[bytes] = []
+        self._by_id: dict[int, _Channel] = {}
+        self._schemas: dict[str, Schema] = {}  # type -> schema record
+        self._channel_records: list[Channel] = []
         self._qos_yaml: dict[str, str] = {}
         self._hash: dict[str, str] = {}
-        self._chunk_indexes: list[bytes] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._unsynced: list[_Chunk] = []  # written since the last successful flush
         self._n_chunks = 0
         self._dropped = 0
         self._msg_start = -1
@@ -220,43 +270,46 @@ class McapRecorder:
             return
         definition = full_definition(msg_type)  # raises if not installed: nothing gets recorded half
         meta = {"offered_qos_profiles": qos_yaml(profiles), "topic_type_hash": type_hash(msg_type)}
-        self.add_channel_raw(topic, msg_type, "ros2msg", definition.encode("utf-8"), "cdr", meta)
+        self.add_channel_raw(topic, msg_type, SchemaEncoding.ROS2, definition.encode("utf-8"),
+                             MessageEncoding.CDR, meta)
 
     def add_channel_raw(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
                         message_encoding: str, metadata: Mapping[str, str]) -> None:
         """Declare a topic from already-encoded schema/channel fields (used by ``recover``)."""
         try:
-            cls: type | None = message_class(schema_name) if message_encoding == "cdr" else None
+            cls: type | None = message_class(schema_name) if message_encoding == MessageEncoding.CDR else None
         except (ImportError, ValueError):
             cls = None
         with self._lock:
             if self._closing:
-                raise RuntimeError("recorder is closed")
+                raise RecordingError(f"recorder for {self.path} is closed")
             if topic in self._channels:
                 return
-            raw = b""
-            if schema_name not in self._schemas:
-                sid = len(self._schemas) + 1
-                rec = fmt.schema(sid, schema_name, schema_encoding, bytes(schema_data))
-                self._schemas[schema_name] = (sid, rec)
-                raw += rec
-            sid = self._schemas[schema_name][0]
+            new: list[McapRecord] = []
+            schema = self._schemas.get(schema_name)
+            if schema is None:
+                schema = self._schemas[schema_name] = Schema(
+                    id=len(self._schemas) + 1, name=schema_name, encoding=schema_encoding,
+                    data=bytes(schema_data))
+                new.append(schema)
             cid = len(self._channels) + 1
-            crec = fmt.channel(cid, sid, topic, message_encoding, dict(metadata))
-            self._channel_records.append(crec)
+            chan = Channel(id=cid, topic=topic, message_encoding=message_encoding,
+                           metadata=dict(metadata), schema_id=schema.id)
+            new.append(chan)
+            self._channel_records.append(chan)
             self._qos_yaml[topic] = metadata.get("offered_qos_profiles", "")
             self._hash[topic] = metadata.get("topic_type_hash", "")
-            raw += crec
-            self._outbox.append(raw)
-            self._channels[topic] = _Channel(cid, topic, schema_name, cls,
-                                             _FAST_ENCODERS.get(schema_name, serialize_message))
+            self._outbox.append(encode_records(*new))
+            self._channels[topic] = self._by_id[cid] = _Channel(
+                cid, topic, schema_name, cls, _FAST_ENCODERS.get(schema_name, serialize_message))
         self._wake.set()
 
     def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Append one message (rclpy message instance, or its CDR ``bytes``). Thread-safe, no I/O.
 
         Raises KeyError for an undeclared topic, TypeError for a message of the wrong type and
-        ValueError for a negative time; never raises for I/O problems (see ``error``/``dropped``).
+        ValueError for a negative time; never raises for I/O problems (see ``error`` and
+        ``messages_lost``).
         """
         ch = self._channels.get(topic)
         if ch is None:
@@ -271,6 +324,10 @@ class McapRecorder:
         with self._lock:
             if self._reject:
                 self._dropped += 1
+                if not self._closing and self._error is None:
+                    self._error = RecordingError(
+                        f"recording {self.path}: write backlog above {self._max_pending} bytes "
+                        "(disk too slow); messages are being dropped")
                 return
             c = self._chunk
             idx = c.index.get(ch.id)
@@ -278,8 +335,8 @@ class McapRecorder:
                 idx = c.index[ch.id] = array("Q")
             off = len(c.buf)
             try:
-                c.buf += _HEAD.pack(_OP_MESSAGE, _FIXED + len(data), ch.id, (ch.seq + 1) & 0xFFFFFFFF,
-                                    log_time_ns, pub) + data
+                c.buf += MESSAGE_HEAD.pack(_OP_MESSAGE, MESSAGE_FIXED + len(data), ch.id,
+                                           (ch.seq + 1) & 0xFFFFFFFF, log_time_ns, pub) + data
             except struct.error as exc:
                 raise ValueError(f"times must be integers in [0, 2**64) ns, got {log_time_ns!r}, {pub!r}"
                                  ) from exc
@@ -290,6 +347,17 @@ class McapRecorder:
             if off >= self.chunk_size:  # full: hand it to the writer thread (O(1), no I/O here)
                 self._seal_locked()
                 self._wake.set()
+
+    @property
+    def error(self) -> RecordingError | None:
+        """The first failure (RecordingWriteError for I/O), set as soon as it happens; None if none."""
+        return self._error
+
+    @property
+    def messages_lost(self) -> int:
+        """Messages given to ``write()`` that are not (or not certainly) stored in the file."""
+        with self._lock:
+            return self._dropped
 
     @property
     def topics(self) -> dict[str, str]:
@@ -318,7 +386,11 @@ class McapRecorder:
         done.wait(30.0)
 
     def close(self) -> None:
-        """Finish the file: last chunk, rosbag2 metadata, summary, footer; rename ``.part``. Idempotent."""
+        """Finish the file: last chunk, rosbag2 metadata, summary, footer; rename ``.part``.
+
+        Idempotent. Raises RecordingError (RecordingWriteError for I/O) if anything failed or was
+        lost; the ``.part`` file is then kept when the file could not be finished.
+        """
         with self._close_lock:
             if self._closed:
                 return
@@ -327,24 +399,28 @@ class McapRecorder:
             self._wake.set()
             self._thread.join()
             try:
-                if self.error is None:
+                if not self._io_failed:
                     self._finish()
-                    self._fh.flush()
-                    if self._fsync:
-                        os.fsync(self._fh.fileno())
+                    self._sync()
                 self._fh.close()
-                if self.error is None:
-                    os.replace(self.part_path, self.path)
-                    _fsync_dir(self.path.parent)
+                if not self._io_failed:
+                    self._rename()
             except OSError as exc:
-                self.error = exc
+                self._fail(exc, "finishing")
+                try:
+                    self._fh.close()
+                except OSError:
+                    pass
             finally:
                 self._closed = True
                 atexit.unregister(self.close)
-            if self.error is not None:
-                raise OSError(f"recording {self.path} failed: {self.error}; "
-                              f"recover with: python -m drillsim_ros replay --recover "
-                              f"{self.part_path} {self.path}") from self.error
+            if self._io_failed:
+                raise RecordingWriteError(
+                    f"{self._error}; recover with: python -m drillsim_ros replay --recover "
+                    f"{self.part_path} {self.path}") from self._error.__cause__
+            if self._error is not None:
+                raise RecordingError(f"{self._error} ({self._dropped} messages lost; the file {self.path} "
+                                     "is complete otherwise)")
 
     def __enter__(self) -> McapRecorder:
         return self
@@ -353,13 +429,40 @@ class McapRecorder:
         self.close()
 
     # ------------------------------------------------------------------ writer thread
+    def _fail(self, exc: OSError, doing: str) -> None:
+        with self._lock:
+            self._io_failed = self._reject = True
+            first = self._error is None or not isinstance(self._error, RecordingWriteError)
+            if first:
+                err = RecordingWriteError(f"recording {self.path} failed while {doing} {self.part_path}: "
+                                          f"{exc.strerror or exc}")
+                err.__cause__ = exc
+                self._error = err
+
+    def _rename(self) -> None:
+        if self.overwrite:
+            os.replace(self.part_path, self.path)
+        else:  # never replace a recording that appeared meanwhile: link fails if the name exists
+            try:
+                os.link(self.part_path, self.path)
+            except FileExistsError as exc:
+                raise OSError(errno.EEXIST, f"{self.path} appeared while recording; the recording is "
+                                            f"kept as {self.part_path}") from exc
+            except OSError:  # no hard links here (some file systems)
+                if self.path.exists():
+                    raise
+                os.replace(self.part_path, self.path)
+            else:
+                os.unlink(self.part_path)
+        _fsync_dir(self.path.parent)
+
     def _seal_locked(self) -> None:
         c = self._chunk
         if c.n:
             self._outbox.append(c)
             self._pending += len(c.buf)
             self._chunk = _Chunk()
-            self._reject = self._closing or self.error is not None or self._pending > self._max_pending
+            self._reject = self._closing or self._io_failed or self._pending > self._max_pending
 
     def _run(self) -> None:
         next_flush = time.monotonic() + self.flush_interval_s
@@ -375,13 +478,13 @@ class McapRecorder:
                 items, self._outbox = self._outbox, []
             done = 0
             try:
-                if self.error is None:
+                if not self._io_failed:
                     for item in items:
                         if isinstance(item, _Chunk):
                             self._write_chunk(item)
                             with self._lock:
                                 self._pending -= len(item.buf)
-                                self._reject = (self._closing or self.error is not None
+                                self._reject = (self._closing or self._io_failed
                                                 or self._pending > self._max_pending)
                         elif isinstance(item, threading.Event):
                             self._sync()
@@ -390,10 +493,12 @@ class McapRecorder:
                         done += 1
                     if flush_due:
                         self._sync()
-            except Exception as exc:  # disk full, I/O error, ...: stop writing, keep the sim running
+            except OSError as exc:  # disk full, file-size limit, I/O error: stop writing, keep running
+                lost = sum(x.n for x in self._unsynced)  # written, but never confirmed by a flush
+                self._unsynced.clear()
                 with self._lock:
-                    self.error = exc
-                    self._reject = True
+                    self._dropped += lost
+                self._fail(exc, "writing")
             finally:
                 lost = sum(x.n for x in items[done:] if isinstance(x, _Chunk))
                 if lost:
@@ -411,6 +516,7 @@ class McapRecorder:
         self._fh.flush()
         if self._fsync:
             os.fsync(self._fh.fileno())
+        self._unsynced.clear()
 
     def _emit(self, data: bytes) -> None:
         self._fh.write(data)
@@ -419,89 +525,95 @@ class McapRecorder:
     def _write_chunk(self, c: _Chunk) -> None:
         raw = bytes(c.buf)
         payload = self._compress(raw)
-        crc = zlib.crc32(raw)
-        entries: dict[int, bytes] = {}
+        indexes: list[MessageIndex] = []
         start, end = -1, 0
         for cid in sorted(c.index):
             a = c.index[cid]
             ts = a[0::2]
+            pairs = list(zip(ts, a[1::2]))
+            if ts != array("Q", sorted(ts)):  # message indexes are sorted by log time
+                pairs.sort()
+            indexes.append(MessageIndex(channel_id=cid, records=pairs))
             lo, hi = min(ts), max(ts)
-            if _LITTLE and ts == array("Q", sorted(ts)):
-                body = a.tobytes()  # already the wire layout: (log_time u64, offset u64) pairs
-            else:  # message indexes are sorted by log time
-                body = b"".join(struct.pack("<QQ", t, o) for t, o in sorted(zip(ts, a[1::2], strict=True)))
-            entries[cid] = body
             start = lo if start < 0 else min(start, lo)
             end = max(end, hi)
-        rec = fmt.chunk(start, end, len(raw), crc, self.compression, payload)
+        rec = encode_records(Chunk(compression=self.compression, data=payload, message_start_time=start,
+                                   message_end_time=end, uncompressed_crc=zlib.crc32(raw),
+                                   uncompressed_size=len(raw)))
         chunk_offset = self._pos
         self._emit(rec)
-        index_start = self._pos
+        b = RecordBuilder()
         offsets: dict[int, int] = {}
-        parts = []
-        o = index_start
-        for cid, body in entries.items():
-            offsets[cid] = o
-            parts.append(fmt.message_index_raw(cid, body))
-            o += len(parts[-1])
-        self._emit(b"".join(parts))
+        for mi in indexes:
+            offsets[mi.channel_id] = self._pos + b.count
+            mi.write(b)
+        index_bytes = b.end()
+        self._emit(index_bytes)
+        self._unsynced.append(c)
         self._n_chunks += 1
-        self._chunk_indexes.append(fmt.chunk_index(
-            start, end, chunk_offset, len(rec), offsets, self._pos - index_start,
-            self.compression, len(payload), len(raw)))
+        for cid, a in c.index.items():
+            self._by_id[cid].stored += len(a) // 2
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
+            chunk_length=len(rec), message_index_offsets=offsets, message_index_length=len(index_bytes),
+            compression=self.compression, compressed_size=len(payload), uncompressed_size=len(raw)))
         if self._msg_start < 0 or start < self._msg_start:
             self._msg_start = start
         self._msg_end = max(self._msg_end, end)
 
     # ------------------------------------------------------------------ summary
     def _finish(self) -> None:
-        counts = {c.id: c.seq for c in self._channels.values()}
+        counts = {c.id: c.stored for c in self._channels.values()}
         n_msgs = sum(counts.values())
         start = self._msg_start if self._msg_start >= 0 else 0
         end = self._msg_end
-        topics = [(c.topic, c.msg_type, self._qos_yaml[c.topic], self._hash[c.topic], c.seq)
+        topics = [(c.topic, c.msg_type, self._qos_yaml[c.topic], self._hash[c.topic], c.stored)
                   for c in self._channels.values()]
-        meta_text = bag_metadata_yaml(self.path.name, start, end, n_msgs, topics, self.custom_data)
-        meta_rec = fmt.metadata("rosbag2", {"serialized_metadata": meta_text})
+        meta = Metadata(name="rosbag2", metadata={"serialized_metadata": bag_metadata_yaml(
+            self.path.name, start, end, n_msgs, topics, self.custom_data)})
+        meta_rec = encode_records(meta)
         meta_off = self._pos
         self._emit(meta_rec)
-        self._emit(fmt.data_end(0))
-        write_summary(self, [rec for _, rec in self._schemas.values()], self._channel_records,
-                      fmt.statistics(n_msgs, len(self._schemas), len(self._channels), 1, self._n_chunks,
-                                     start, end, counts),
-                      self._chunk_indexes, [fmt.metadata_index(meta_off, len(meta_rec), "rosbag2")])
+        self._emit(encode_records(DataEnd(data_section_crc=0)))
+        stats = Statistics(message_count=n_msgs, schema_count=len(self._schemas),
+                           channel_count=len(self._channels), attachment_count=0, metadata_count=1,
+                           chunk_count=self._n_chunks, message_start_time=start, message_end_time=end,
+                           channel_message_counts=counts)
+        self._emit(summary_and_footer(self._pos, [
+            (Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, self._channel_records),
+            (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, [MetadataIndex(offset=meta_off, length=len(meta_rec), name="rosbag2")])]))
 
 
-def write_summary(w: Any, schemas: list[bytes], channels: list[bytes], stats: bytes,
-                  chunk_indexes: list[bytes], metadata_indexes: list[bytes]) -> None:
-    """Summary section, summary offsets and footer (``w`` has ``_emit`` and ``_pos``)."""
-    summary_start = w._pos
-    groups: list[tuple[int, int, int]] = []
-    buf = bytearray()
-    for op, recs in ((fmt.OP_SCHEMA, schemas), (fmt.OP_CHANNEL, channels), (fmt.OP_STATISTICS, [stats]),
-                     (fmt.OP_CHUNK_INDEX, chunk_indexes), (fmt.OP_METADATA_INDEX, metadata_indexes)):
+def summary_and_footer(summary_start: int, groups: list[tuple[Opcode, list[McapRecord]]]) -> bytes:
+    """Summary section (one group per opcode), summary offsets, footer with its CRC, closing magic.
+
+    The footer's ``summary_crc`` covers everything from ``summary_start`` up to the CRC itself.
+    """
+    b = RecordBuilder()
+    offsets: list[SummaryOffset] = []
+    for op, recs in groups:
         if recs:
-            g0 = summary_start + len(buf)
+            g0 = b.count
             for r in recs:
-                buf += r
-            groups.append((op, g0, summary_start + len(buf) - g0))
-    offsets_start = summary_start + len(buf)
-    for op, g0, glen in groups:
-        buf += fmt.summary_offset(op, g0, glen)
-    buf += fmt.footer_head(summary_start, offsets_start)
-    crc = zlib.crc32(bytes(buf))
-    buf += struct.pack("<I", crc) + fmt.MAGIC
-    w._emit(bytes(buf))
+                r.write(b)
+            offsets.append(SummaryOffset(group_opcode=op, group_start=summary_start + g0,
+                                         group_length=b.count - g0))
+    offsets_start = summary_start + b.count
+    for so in offsets:
+        so.write(b)
+    Footer(summary_start=summary_start, summary_offset_start=offsets_start, summary_crc=0).write(b)
+    head = b.end()[:-4]  # without the CRC placeholder
+    return head + struct.pack("<I", zlib.crc32(head)) + MAGIC
 
 
 def bag_metadata_yaml(file_name: str, start_ns: int, end_ns: int, message_count: int,
                       topics: list[tuple[str, str, str, str, int]],
                       custom_data: Mapping[str, str] | None = None) -> str:
-    """rosbag2 Jazzy ``BagMetadata`` (version 9) as ``YAML::Dump`` writes it into MCAP.
+    """rosbag2 Jazzy ``BagMetadata`` (version 9), the ``serialized_metadata`` of the rosbag2 record.
 
     ``topics``: (name, type, offered_qos_profiles YAML, type hash, message count).
     """
-
     duration = max(0, end_ns - start_ns) if message_count else 0
     start = start_ns if message_count else 0
     doc = {
@@ -524,11 +636,10 @@ def bag_metadata_yaml(file_name: str, start_ns: int, end_ns: int, message_count:
         "custom_data": dict(custom_data) if custom_data else None,
         "ros_distro": ROS_DISTRO,
     }
-    return fmt.dump_yaml(doc)
+    return to_yaml(doc)
 
 
 def _qos_list(text: str) -> list:
-    import yaml
     try:
         data = yaml.safe_load(text) if text else []
     except yaml.YAMLError:
