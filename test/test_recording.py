@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -24,7 +25,15 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from drillsim_ros.recording import McapRecorder, read_messages, recover, scan
+from drillsim_ros.recording import (
+    McapRecorder,
+    RecordingError,
+    RecordingWriteError,
+    read_messages,
+    recover,
+    resolve_record_path,
+    scan,
+)
 from drillsim_ros.recording.qos import qos_from_yaml, qos_yaml
 from drillsim_ros.recording.reader import ScanResult
 from drillsim_ros.recording.schemas import DELIMITER, full_definition, share_prefixes, type_hash
@@ -517,3 +526,150 @@ def test_empty_recording_and_part_file_reading(tmp_path: Path):
     kept = q.with_name(q.name + ".part.1")
     assert rec2.moved_aside == kept and len([k for k, _ in scan(kept) if k == "message"]) == 10
     rec2.close()
+
+
+# ------------------------------------------------------------------ recording API (contract)
+def test_resolve_record_path_directories_and_refusals(tmp_path: Path):
+    d = tmp_path / "runs"
+    d.mkdir()
+    for value in (str(d), str(d) + "/"):  # existing directory, with or without the slash
+        p = resolve_record_path(value, overwrite=False)
+        assert p.parent == d and re.fullmatch(r"drillsim_\d{8}T\d{6}Z(_\d+)?\.mcap", p.name), p
+    with pytest.raises(RecordingError, match="does not exist"):
+        resolve_record_path(str(tmp_path / "nodir") + "/", overwrite=False)  # a directory that is not there
+    with pytest.raises(RecordingError, match="does not exist"):
+        resolve_record_path(tmp_path / "missing" / "run.mcap", overwrite=False)
+    with pytest.raises(RecordingError, match="empty"):
+        resolve_record_path("", overwrite=False)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(RecordingError, match="not a directory"):
+        resolve_record_path(tmp_path / "file" / "run.mcap", overwrite=False)
+    # a directory given as the recorder's path: the recording goes inside it, nothing outside
+    rec = McapRecorder(d)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    rec.write("/a", Float64(data=1.0), 1)
+    rec.close()
+    (made,) = list(d.iterdir())
+    assert made == rec.path and made.suffix == ".mcap" and not (tmp_path / "runs.part").exists()
+    assert [m.data for *_, m in read_messages(made)] == [1.0]
+    # a finished recording is never replaced without overwrite
+    before = made.read_bytes()
+    with pytest.raises(RecordingError, match="exists"):
+        resolve_record_path(made, overwrite=False)
+    with pytest.raises(RecordingError, match="exists"):
+        McapRecorder(made)
+    assert made.read_bytes() == before and not made.with_name(made.name + ".part").exists()
+    assert resolve_record_path(made, overwrite=True) == made
+    rec = McapRecorder(made, overwrite=True)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    rec.write("/a", Float64(data=2.0), 1)
+    rec.close()
+    assert [m.data for *_, m in read_messages(made)] == [2.0]
+
+
+def test_recording_that_appears_meanwhile_is_not_replaced(tmp_path: Path):
+    p = tmp_path / "race.mcap"
+    rec = McapRecorder(p)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    rec.write("/a", Float64(data=1.0), 1)
+    p.write_bytes(b"someone else's file")
+    with pytest.raises(RecordingError, match="appeared while recording"):
+        rec.close()
+    assert p.read_bytes() == b"someone else's file"
+    assert [m.data for *_, m in read_messages(p.with_name(p.name + ".part"))] == [1.0]
+
+
+_FSIZE_SCRIPT = textwrap.dedent("""
+    import os, resource, signal, sys, time
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)        # get EFBIG instead of being killed
+    resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+    from rclpy.qos import QoSProfile
+    from drillsim_ros.recording import McapRecorder, RecordingError
+    rec = McapRecorder(sys.argv[1], flush_interval_s=0.1)
+    rec.add_topic("/js", "sensor_msgs/msg/JointState", QoSProfile(depth=10))
+    head = bytes.fromhex("00010000")
+    i = 0
+    t0 = time.monotonic()
+    while rec.error is None and time.monotonic() - t0 < 30:   # about 2.5 MB/s of incompressible data
+        for _ in range(50):
+            rec.write("/js", head + i.to_bytes(8, "little") + os.urandom(120), i * 500_000)
+            i += 1
+        time.sleep(0.0025)
+    at = i
+    print("ERROR", at, time.monotonic() - t0, type(rec.error).__name__, rec.error, flush=True)
+    for _ in range(1000):                                  # the sim keeps calling write(): no exception
+        rec.write("/js", head + i.to_bytes(8, "little"), i * 500_000)
+        i += 1
+    print("LOST", rec.messages_lost, i, flush=True)
+    try:
+        rec.close()
+        print("CLOSE ok")
+    except RecordingError as exc:
+        print("CLOSE", type(exc).__name__, exc)
+""")
+
+
+def test_file_size_limit_is_reported_at_once(tmp_path: Path):
+    """issue 8 item 3: a real RLIMIT_FSIZE; the error is visible while recording, losses counted."""
+    path = tmp_path / "limited.mcap"
+    r = subprocess.run([sys.executable, "-c", _FSIZE_SCRIPT, str(path)], env=exe_env(), capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = {ln.split(" ", 1)[0]: ln.split(" ", 1)[1] for ln in r.stdout.splitlines()}
+    at, elapsed, kind, msg = lines["ERROR"].split(" ", 3)
+    assert kind == "RecordingWriteError" and "too large" in msg.lower(), msg
+    # 300 kB at ~2.5 MB/s is reached after ~0.15 s; reported within a couple of flush intervals
+    assert float(elapsed) < 10.0
+    lost, total = map(int, lines["LOST"].split())
+    assert lost >= 1000 and total == int(at) + 1000
+    assert lines["CLOSE"].startswith("RecordingWriteError") and "recover with" in lines["CLOSE"]
+    part = path.with_name(path.name + ".part")
+    assert part.exists() and not path.exists() and part.stat().st_size <= 300_000
+    out = tmp_path / "limited_recovered.mcap"
+    rep = recover(part, out)
+    seq = [int.from_bytes(bytes(m.data)[4:12], "little") for m in read_raw_all(out)]
+    assert seq == list(range(len(seq))) and len(seq) > 0  # an intact prefix
+    assert total - lost <= len(seq) <= total  # messages counted as stored really are in the file
+    assert rep.messages == len(seq)
+
+
+def read_raw_all(path: Path):
+    from drillsim_ros.recording import read_raw
+    return list(read_raw(path))
+
+
+def test_write_failure_contract_with_a_failing_file(tmp_path: Path):
+    """ENOSPC from the file object: error at once, messages_lost counts, close() raises RecordingError."""
+    import errno
+
+    p = tmp_path / "enospc.mcap"
+    rec = McapRecorder(p, flush_interval_s=0.05)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    for i in range(10):
+        rec.write("/a", Float64(data=float(i)), i)
+    assert wait_for(lambda: rec.stats.chunks >= 1, 2.0) and rec.error is None and rec.messages_lost == 0
+    real = rec._fh
+
+    class Full:
+        def write(self, b):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def flush(self):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+    rec._fh = Full()
+    for i in range(10, 20):
+        rec.write("/a", Float64(data=float(i)), i)
+    assert wait_for(lambda: rec.error is not None, 2.0)
+    assert isinstance(rec.error, RecordingWriteError) and isinstance(rec.error, OSError)
+    assert "No space left" in str(rec.error)
+    assert rec.messages_lost == 10
+    rec.write("/a", Float64(data=99.0), 99)
+    assert rec.messages_lost == 11
+    rec._fh = real
+    with pytest.raises(RecordingError, match="recover with"):
+        rec.close()
+    assert [m.data for *_, m in read_messages(p.with_name(p.name + ".part"))] == [float(i) for i in range(10)]

@@ -242,7 +242,8 @@ class McapRecorder:
         self._chunk_indexes: list[ChunkIndex] = []
         self._unsynced: list[_Chunk] = []  # written since the last successful flush
         self._n_chunks = 0
-        self._dropped = 0
+        self._dropped = 0  # messages refused by write() (after a failure, over the backlog, after close)
+        self._synced = 0  # messages in chunks confirmed on disk by a flush
         self._msg_start = -1
         self._msg_end = 0
 
@@ -355,8 +356,14 @@ class McapRecorder:
 
     @property
     def messages_lost(self) -> int:
-        """Messages given to ``write()`` that are not (or not certainly) stored in the file."""
+        """Messages given to ``write()`` that are not (or not certainly) stored in the file.
+
+        After a write failure every message not confirmed by a successful flush counts, including
+        those still buffered (they can no longer be written).
+        """
         with self._lock:
+            if self._io_failed:
+                return self._dropped + sum(c.seq for c in self._channels.values()) - self._synced
             return self._dropped
 
     @property
@@ -367,8 +374,10 @@ class McapRecorder:
     @property
     def stats(self) -> RecorderStats:
         with self._lock:
-            return RecorderStats(sum(c.seq for c in self._channels.values()), self._dropped,
-                                 self._n_chunks, self._pos, self._pending + len(self._chunk.buf))
+            accepted = sum(c.seq for c in self._channels.values())
+            lost = self._dropped + (accepted - self._synced if self._io_failed else 0)
+            return RecorderStats(accepted, lost, self._n_chunks, self._pos,
+                                 self._pending + len(self._chunk.buf))
 
     @property
     def closed(self) -> bool:
@@ -476,7 +485,6 @@ class McapRecorder:
                 if flush_due or len(self._chunk.buf) >= self.chunk_size:
                     self._seal_locked()
                 items, self._outbox = self._outbox, []
-            done = 0
             try:
                 if not self._io_failed:
                     for item in items:
@@ -490,20 +498,11 @@ class McapRecorder:
                             self._sync()
                         else:
                             self._emit(item)
-                        done += 1
                     if flush_due:
                         self._sync()
             except OSError as exc:  # disk full, file-size limit, I/O error: stop writing, keep running
-                lost = sum(x.n for x in self._unsynced)  # written, but never confirmed by a flush
-                self._unsynced.clear()
-                with self._lock:
-                    self._dropped += lost
                 self._fail(exc, "writing")
             finally:
-                lost = sum(x.n for x in items[done:] if isinstance(x, _Chunk))
-                if lost:
-                    with self._lock:
-                        self._dropped += lost
                 for item in items:
                     if isinstance(item, threading.Event):
                         item.set()
@@ -516,7 +515,10 @@ class McapRecorder:
         self._fh.flush()
         if self._fsync:
             os.fsync(self._fh.fileno())
+        n = sum(c.n for c in self._unsynced)
         self._unsynced.clear()
+        with self._lock:
+            self._synced += n
 
     def _emit(self, data: bytes) -> None:
         self._fh.write(data)
