@@ -7,6 +7,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -15,7 +16,7 @@ from drillsim_ros.sweep.cli import main
 from conftest import REPO, exe_env
 
 BASE = ["--rpm", "60:160:100", "--wob-kn", "22,267", "--model", "hysteretic", "--sim-time", "30",
-        "--settle", "20"]
+        "--settle", "14"]  # SS window 16 s >= 2 periods of f1 (15.2 s)
 
 
 def test_help_exits_zero(capsys):
@@ -80,3 +81,88 @@ def test_cli_bad_args_subprocess_exit_2(tmp_path):
                        cwd=REPO, env=exe_env(), capture_output=True, text=True, timeout=60)
     assert p.returncode == 2
     assert "--rpm" in p.stderr and "Traceback" not in p.stderr
+
+
+# -- issue 8 item 12: refuse what cannot be measured, fail fast on a bad scheduler ----------------
+@pytest.mark.parametrize("bad,why", [
+    (["--rpm", "1e-300"], "--rpm"), (["--rpm", "0.5,60"], "--rpm"), (["--rpm", "60,1200"], "--rpm"),
+    (["--sim-time", "0.001", "--settle", "0"], "too short"),
+    (["--sim-time", "30", "--settle", "20"], "periods"),  # a 10 s window < 2 / f1 = 15.2 s
+    (["--scheduler", "foo"], "tcp://"), (["--scheduler", "http://127.0.0.1:8786"], "scheme"),
+    (["--scheduler", "tcp://localhost:notaport"], "numeric port"), (["--scheduler", "tcp://h:99999"], "port"),
+    (["--monte-carlo", "10"], "--b0-cv"), (["--b0-cv", "0.1"], "--monte-carlo"),
+    (["--monte-carlo", "0", "--b0-cv", "0.1"], "samples"), (["--monte-carlo", "4", "--b0-cv", "-1"], "b0_cv"),
+    (["--monte-carlo", "4", "--b0-cv", "0.1", "--b0-corr-s", "0.01"], "b0_corr_s"),
+    (["--monte-carlo", "4", "--b0-cv", "0.1", "--b0-corr-s", "nan"], "b0_corr_s"),
+    (["--monte-carlo", "4", "--b0-cv", "0.1", "--seed", "-3"], "seed"),
+    (["--model", "reversible", "--monte-carlo", "4", "--b0-cv", "0.1", "--beta1-cv", "0.2"], "hysteretic"),
+])
+def test_unmeasurable_or_bad_input_refused(bad, why, tmp_path, capsys):
+    args = list(BASE)
+    for k in range(0, len(bad), 2):
+        if bad[k] in args:
+            args[args.index(bad[k]) + 1] = bad[k + 1]
+        else:
+            args += bad[k:k + 2]
+    assert main([*args, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert why in err and "Traceback" not in err, err
+    assert not (tmp_path / "o" / "stability_map.csv").exists()
+
+
+def test_refused_port_fails_in_seconds(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    assert main([*BASE, "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "o")]) == 1
+    assert time.monotonic() - t0 < 5.0  # was 11 s (retry loop until the client timeout)
+    err = capsys.readouterr().err
+    assert "refused" in err and "Traceback" not in err
+
+
+def test_non_dask_server_detected_quickly(tmp_path, capsys):
+    """A TCP server that never speaks Dask (like an idle HTTP server) is named as such in seconds."""
+    import socket
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    conns = []
+    stop = threading.Event()
+
+    def accept():
+        srv.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                conns.append(srv.accept()[0])  # accept and stay silent, as an HTTP server would
+            except OSError:
+                pass
+
+    th = threading.Thread(target=accept, daemon=True)
+    th.start()
+    try:
+        t0 = time.monotonic()
+        rc = main([*BASE, "--scheduler", f"tcp://127.0.0.1:{srv.getsockname()[1]}", "--out",
+                   str(tmp_path / "o")])
+        elapsed = time.monotonic() - t0
+    finally:
+        stop.set()
+        th.join(2.0)
+        for c in conns:
+            c.close()
+        srv.close()
+    assert rc == 1
+    assert elapsed < 15.0  # was 66 s
+    err = capsys.readouterr().err
+    assert "not a Dask scheduler" in err and "Traceback" not in err
+
+
+def test_no_png_writes_csv_and_json_only(tmp_path):
+    out = tmp_path / "m"
+    assert main(["--rpm", "100", "--wob-kn", "150", "--model", "reversible", "--sim-time", "17", "--settle",
+                 "1", "--no-png", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["stability_map.csv", "summary.json"]

@@ -33,3 +33,57 @@ def test_unreachable_scheduler_is_an_error():
     with pytest.raises(OSError):
         run_map(spec, np.array([60.0]), np.array([100.0]), scheduler="tcp://127.0.0.1:9",
                 connect_timeout_s=2.0)
+
+
+def test_monte_carlo_dask_equals_local():
+    from drillsim_ros.sweep.executors import run_mc_map
+    from drillsim_ros.sweep.montecarlo import MonteCarloSpec
+
+    spec = SweepSpec(model="hysteretic", beta1=0.14, sim_time_s=6.0, settle_time_s=3.0)
+    mc = MonteCarloSpec(n_samples=3, b0_cv=0.3, b0_corr_s=1.0, beta1_cv=0.2, seed=2)
+    rpm, wob = np.array([60.0, 120.0]), np.array([100.0, 250.0])
+    local = run_mc_map(spec, mc, rpm, wob)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp",
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
+        remote = run_mc_map(spec, mc, rpm, wob, scheduler=cluster.scheduler_address, chunk_size=1)
+    assert remote.executor == "dask" and remote.chunks == 12
+    np.testing.assert_array_equal(remote.ss, local.ss)
+    np.testing.assert_array_equal(remote.status, local.status)
+
+
+def test_losing_the_only_worker_is_reported_and_fails_in_seconds():
+    """Issue 8 #12: killing the only worker mid-map left the CLI waiting silently (>= 96 s)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from drillsim_ros.sweep.executors import SchedulerError
+
+    from conftest import REPO, exe_env
+
+    with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address="127.0.0.1:0") as cluster, \
+            distributed.Client(cluster.scheduler_address, set_as_default=False) as watcher:
+        w = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
+                              "--no-nanny", "--nthreads", "1", "--no-dashboard"], cwd=REPO, env=exe_env(),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            watcher.wait_for_workers(1, timeout=60)
+            msgs = []
+            spec = SweepSpec(model="reversible", sim_time_s=3600.0, settle_time_s=100.0)  # hours of work
+            threading = __import__("threading")
+            killer = threading.Timer(3.0, lambda: w.send_signal(signal.SIGKILL))
+            killer.start()
+            t0 = time.monotonic()
+            with pytest.raises(SchedulerError, match="no workers"):
+                run_map(spec, np.array([60.0, 120.0]), np.array([100.0]), scheduler=cluster.scheduler_address,
+                        log=msgs.append, no_worker_timeout_s=3.0)
+            elapsed = time.monotonic() - t0
+        finally:
+            if w.poll() is None:
+                w.kill()
+            w.wait(10)
+    assert elapsed < 30.0
+    assert any("connected" in m and "1 worker" in m for m in msgs), msgs
+    assert any("lost worker" in m and "0 left" in m for m in msgs), msgs

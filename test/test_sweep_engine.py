@@ -143,3 +143,26 @@ def test_memory_flat_in_sim_time():
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     assert peaks[1] < peaks[0] * 1.5 + 50_000, peaks
+
+
+def test_absurd_ss_is_a_failure_not_a_number():
+    """Issue 8 #12: a near-zero surface speed gave SS 4e280 with '0 failed points'."""
+    from drillsim_ros.sweep.engine import SS_ABSURD, STATUS_SS_ABSURD, STATUS_TEXT
+
+    spec = SweepSpec(model="reversible", sim_time_s=2.0, settle_time_s=1.0)
+    r = run_chunk(spec, np.array([1e-300, 100.0]), np.array([150.0, 150.0]))
+    assert np.isnan(r.ss[0]) and r.status[0] == STATUS_SS_ABSURD
+    assert np.isfinite(r.ss[1]) and r.ss[1] < SS_ABSURD and r.status[1] == kernel.STATUS_OK
+    assert "artefact" in STATUS_TEXT[STATUS_SS_ABSURD]
+
+
+def test_measurable_window_rule():
+    """SS window >= 2 periods of the first natural frequency (paper string 0.1316 Hz -> 15.2 s)."""
+    from drillsim_ros.sweep.engine import check_measurable, min_window_s
+
+    assert min_window_s(SweepSpec()) == pytest.approx(2 / 0.13158704, rel=1e-5)
+    check_measurable(SweepSpec(sim_time_s=150.0, settle_time_s=100.0))
+    check_measurable(SweepSpec(sim_time_s=20.0, settle_time_s=4.0))
+    for t, s in ((0.001, 0.0), (30.0, 20.0), (115.0, 100.0)):
+        with pytest.raises(ValueError, match="too short"):
+            check_measurable(SweepSpec(sim_time_s=t, settle_time_s=s))

@@ -109,7 +109,7 @@ def sweep_node(ros, start_exe, tmp_path):
 
 def test_map_layout_files_progress_and_agreement(sweep_node, tmp_path):
     c = sweep_node(rpm_min=60.0, rpm_max=160.0, rpm_step=100.0, wob_min_kn=22.0, wob_max_kn=267.0,
-                   wob_step_kn=122.5, model="hysteretic", beta1=0.56, sim_time_s=30.0, settle_time_s=20.0)
+                   wob_step_kn=122.5, model="hysteretic", beta1=0.56, sim_time_s=30.0, settle_time_s=14.0)
     r = c.run()
     assert r.success, r.message
     assert "2 rpm x 3 wob = 6 points" in r.message
@@ -119,7 +119,7 @@ def test_map_layout_files_progress_and_agreement(sweep_node, tmp_path):
     assert [d.size for d in m.layout.dim] == [2, 3]
     assert [d.stride for d in m.layout.dim] == [6, 3]
     ss = np.array(m.data).reshape(2, 3)
-    spec = SweepSpec(model="hysteretic", beta1=0.56, sim_time_s=30.0, settle_time_s=20.0)
+    spec = SweepSpec(model="hysteretic", beta1=0.56, sim_time_s=30.0, settle_time_s=14.0)
     ref = run_map(spec, np.array([60.0, 160.0]), np.array([22.0, 144.5, 267.0]), executor="threads")
     np.testing.assert_array_equal(ss, ref.ss)  # row-major rpm then wob, identical to the engine
     assert ss[1, 0] < 0.5 < 1.0 < ss[0, 2]
@@ -135,7 +135,7 @@ def test_map_layout_files_progress_and_agreement(sweep_node, tmp_path):
 
 
 def test_bad_grid_and_bad_parameters_refused(sweep_node):
-    c = sweep_node(sim_time_s=4.0, settle_time_s=2.0, rpm_min=60.0, rpm_max=60.0, wob_min_kn=100.0,
+    c = sweep_node(sim_time_s=18.0, settle_time_s=2.0, rpm_min=60.0, rpm_max=60.0, wob_min_kn=100.0,
                    wob_max_kn=100.0)
     assert c.set(rpm_min=200.0) == [True]  # in range, but above rpm_max: run refuses it
     r = c.run()
@@ -144,7 +144,7 @@ def test_bad_grid_and_bad_parameters_refused(sweep_node):
     assert c.set(rpm_min=60) == [False]            # integer for a double parameter
     assert c.set(model="linear") == [False]
     assert c.set(beta1=1.5) == [False]
-    assert c.set(rpm_min=60.0, settle_time_s=10.0) == [True, True]
+    assert c.set(rpm_min=60.0, settle_time_s=18.0) == [True, True]
     r = c.run()
     assert not r.success and "settle_time_s" in r.message
     assert c.set(settle_time_s=2.0) == [True]
@@ -177,3 +177,41 @@ def test_busy_refused_cancel_works_and_node_stays_responsive(sweep_node):
     assert r4.success and "job 2" in r4.message
     assert c.cancel().success
     assert c.proc.poll() is None
+
+
+def test_sigint_during_a_job_cancels_joins_and_exits_cleanly(sweep_node):
+    """Issue 8 #14: SIGINT mid-job printed 'publisher's context is invalid' tracebacks."""
+    import signal
+
+    c = sweep_node(rpm_min=60.0, rpm_max=120.0, rpm_step=60.0, wob_min_kn=100.0, wob_max_kn=200.0,
+                   wob_step_kn=100.0, sim_time_s=3000.0, settle_time_s=2000.0)
+    r = c.run()
+    assert r.success, r.message
+    assert wait_for(lambda: any(d["state"] == "running" for d in c.diag), 10.0)
+    c.proc.send_signal(signal.SIGINT)
+    assert c.proc.wait(30) == 0
+    log = c.proc.log_path.read_text()
+    assert "Traceback" not in log and "context is invalid" not in log, log
+    assert "cancelled" in log
+
+
+def test_monte_carlo_job_publishes_probability(sweep_node, tmp_path):
+    c = sweep_node(rpm_min=60.0, rpm_max=160.0, rpm_step=100.0, wob_min_kn=250.0, wob_max_kn=250.0,
+                   sim_time_s=17.0, settle_time_s=1.0, monte_carlo=3, b0_cv=0.2, seed=4)
+    probs = []
+    sub = c.node.create_subscription(Float64MultiArray, f"{NODE}/stick_slip_probability", probs.append,
+                                     LATCHED)
+    try:
+        assert c.set(monte_carlo=2.5) == [False]  # an integer parameter
+        assert c.set(rpm_min=0.5) == [False]      # below 1 RPM is not physical
+        r = c.run()
+        assert r.success and "Monte Carlo 3 runs/point" in r.message, r.message
+        assert wait_for(lambda: probs, 90.0), "no probability map"
+        m = probs[-1]
+        assert [d.size for d in m.layout.dim] == [2, 1]
+        assert all(v in (0.0, 1 / 3, 2 / 3, 1.0) for v in m.data)
+        rows = (tmp_path / "out" / "stability_map.csv").read_text().splitlines()
+        assert rows[0] == "rpm,wob_kn,p_stick_slip,p_lo,p_hi,ss_mean,ss_p10,ss_p90" and len(rows) == 3
+        assert not c.maps  # the SS topic is not used for a probability map
+    finally:
+        c.node.destroy_subscription(sub)

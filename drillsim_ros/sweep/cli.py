@@ -1,24 +1,32 @@
 """``python -m drillsim_ros stability_map``: offline SS map over a (surface RPM x WOB) grid.
 
-Writes DIR/stability_map.csv (rpm,wob_kn,ss), DIR/stability_map.png and DIR/summary.json.
-Exit codes: 0 done, 1 runtime failure, 2 bad arguments, 130 interrupted.
+Writes DIR/stability_map.csv (rpm,wob_kn,ss), DIR/summary.json and then DIR/stability_map.png
+(skipped with --no-png). With ``--monte-carlo N`` the CSV holds the probability of stick-slip
+per point (``rpm,wob_kn,p_stick_slip,p_lo,p_hi,ss_mean,ss_p10,ss_p90``; see sweep/montecarlo.py).
+Exit codes: 0 done, 1 runtime failure (e.g. Dask scheduler unusable), 2 bad arguments,
+130 interrupted.
 """
 
 from __future__ import annotations
 
+import os
+
+# Tiny matrices only (one 100-DOF FE model): a threaded BLAS would only cost start-up time
+# (0.1-0.4 s measured) and compete with the sweep's own threads. Set before numpy is imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
+import math
 import sys
+import time
 from pathlib import Path
 
-from ..model.laws import PAPER
-from .engine import SweepCancelled, SweepSpec
-from .executors import EXECUTORS, run_map
-from .grid import GridError, parse_axis
+__all__ = ["RPM_MAX", "RPM_MIN", "WOB_MAX_KN", "build_parser", "main"]
 
-__all__ = ["build_parser", "main"]
-
-RPM_MAX = 1000.0
+RPM_MIN = 1.0      # below 1 RPM SS (normalised by the surface speed) is not a meaningful measure
+RPM_MAX = 1000.0   # far beyond any top drive (rigs turn <= ~250 RPM)
 WOB_MAX_KN = 5000.0
+BETA2_DEFAULT = 10.6  # = model.laws.PAPER["beta2"] (kept literal so --help needs no numpy)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,57 +37,105 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m drillsim_ros stability_map",
-                description="Stick-slip severity map (paper Sec. 4) over surface speed x WOB.",
+                description="Stick-slip severity map (paper Sec. 4) over surface speed x WOB; with "
+                            "--monte-carlo N the probability of stick-slip under random rock.",
                 epilog="LIST is comma-separated values; START:STOP:STEP includes STOP when it falls on "
-                       "the grid. Paper map: --rpm 50:160:5 --wob-kn 22:267:10.208333333333334")
-    p.add_argument("--rpm", required=True, help="surface speeds [RPM]: LIST or START:STOP:STEP")
+                       "the grid. Paper map: --rpm 50:160:5 --wob-kn 22:267:10.208333333333334. The SS "
+                       "window (sim-time - settle) must cover >= 2 periods of the string's first natural "
+                       "frequency (paper string: >= 15.2 s).")
+    p.add_argument("--rpm", required=True,
+                   help=f"surface speeds [RPM], in [{RPM_MIN:g}, {RPM_MAX:g}]: LIST or START:STOP:STEP")
     p.add_argument("--wob-kn", required=True, help="weights on bit [kN]: LIST or START:STOP:STEP")
     p.add_argument("--model", required=True, choices=["reversible", "hysteretic"],
                    help="bit/rock law: paper model 1 (Eq. 12, H=0) or Eq. 12 + Eq. 13")
     p.add_argument("--beta1", type=float, default=0.14, help="Eq. 13 beta1 [-] (default 0.14)")
-    p.add_argument("--beta2", type=float, default=PAPER["beta2"],
-                   help=f"Eq. 13 beta2 [s^2/rad] (default {PAPER['beta2']})")
+    p.add_argument("--beta2", type=float, default=BETA2_DEFAULT,
+                   help=f"Eq. 13 beta2 [s^2/rad] (default {BETA2_DEFAULT})")
     p.add_argument("--sim-time", type=float, default=150.0, help="simulated time per point [s] (150)")
     p.add_argument("--settle", type=float, default=100.0,
                    help="transient discarded before SS is measured [s] (100)")
     p.add_argument("--string-config", default=None, help="drill-string YAML (default: paper string)")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port)")
-    p.add_argument("--executor", choices=EXECUTORS, default="process", help="local executor (process)")
+    mc = p.add_argument_group("Monte Carlo (random rock; see docs/sweep.md)")
+    mc.add_argument("--monte-carlo", type=int, default=None, metavar="N",
+                    help="N runs per grid point with random rock: CSV of P(SS >= 0.5) with a Wilson 95%% "
+                         "interval, mean and 10/90%% quantiles of SS")
+    mc.add_argument("--b0-cv", type=float, default=None, metavar="X",
+                    help="coefficient of variation of the rock factor on b0 (log-normal, mean 1), [0, 2]")
+    mc.add_argument("--b0-corr-s", type=float, default=5.0, metavar="T",
+                    help="correlation time of the rock process [s], >= 0.2 or inf (constant per run); 5")
+    mc.add_argument("--beta1-cv", type=float, default=0.0, metavar="Y",
+                    help="coefficient of variation of beta1 per sample (hysteretic model), [0, 2]; 0")
+    mc.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
+    p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
+                   help="Dask: seconds to reach the scheduler (5)")
+    p.add_argument("--stall-timeout", type=float, default=300.0, metavar="S",
+                   help="Dask: give up when no unit finishes for S seconds (300)")
+    p.add_argument("--executor", choices=["auto", "threads", "process", "serial"], default="auto",
+                   help="local executor (auto = threads at lowered priority)")
     p.add_argument("--workers", type=int, default=None, help="local workers (default: one per core)")
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-png", action="store_true", help="do not draw stability_map.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
+def _err(parser: argparse.ArgumentParser, msg: str, usage: bool = True) -> int:
+    if usage:
+        parser.print_usage(sys.stderr)
+    print(f"{parser.prog}: error: {msg}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
+    t_start = time.perf_counter()
     parser = build_parser()
     args = parser.parse_args(argv)
+    for name in ("connect_timeout", "stall_timeout"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            return _err(parser, f"--{name.replace('_', '-')} must be a positive number of seconds")
+    if args.monte_carlo is None and any(x is not None for x in (args.b0_cv,)):
+        return _err(parser, "--b0-cv needs --monte-carlo N")
+    if args.monte_carlo is not None and args.b0_cv is None:
+        return _err(parser, "--monte-carlo needs --b0-cv X (use 0 for deterministic rock)")
+
+    from .engine import SweepCancelled, SweepSpec, check_measurable
+    from .executors import SchedulerError, check_scheduler_address, run_map, run_mc_map
+    from .grid import MAX_GRID_POINTS, GridError, parse_axis
+
+    mc = None
     try:
-        rpm = parse_axis(args.rpm, "--rpm", 0.0, RPM_MAX)
+        rpm = parse_axis(args.rpm, "--rpm", RPM_MIN, RPM_MAX, min_inclusive=True)
         wob = parse_axis(args.wob_kn, "--wob-kn", 0.0, WOB_MAX_KN, min_inclusive=True)
-        if rpm.size * wob.size > 1_000_000:
-            raise GridError(f"grid of {rpm.size * wob.size} points exceeds 1000000")
+        if rpm.size * wob.size > MAX_GRID_POINTS:
+            raise GridError(f"grid of {rpm.size * wob.size} points exceeds {MAX_GRID_POINTS}")
         if args.string_config is not None and not Path(args.string_config).is_file():
             raise ValueError(f"--string-config: no such file {args.string_config!r}")
         if args.workers is not None and args.workers < 1:
             raise ValueError("--workers must be >= 1")
+        if args.scheduler is not None:
+            check_scheduler_address(args.scheduler)
         spec = SweepSpec(model=args.model, beta1=args.beta1, beta2=args.beta2, sim_time_s=args.sim_time,
                          settle_time_s=args.settle, string_config=args.string_config).validate()
-        if args.string_config is not None:
-            from .engine import _rom_and_top_drive
+        check_measurable(spec)  # also loads the string YAML: a bad file exits 2 here
+        if args.monte_carlo is not None:
+            from .montecarlo import MonteCarloSpec
 
-            _rom_and_top_drive(args.string_config)  # bad YAML -> exit 2 here, not in a worker
+            mc = MonteCarloSpec(n_samples=args.monte_carlo, b0_cv=args.b0_cv, b0_corr_s=args.b0_corr_s,
+                                beta1_cv=args.beta1_cv, seed=args.seed).validate(spec)
     except (GridError, ValueError) as e:
-        parser.print_usage(sys.stderr)
-        print(f"{parser.prog}: error: {e}", file=sys.stderr)
-        return 2
+        return _err(parser, str(e))
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".stability_map.write-test"
+        probe.write_text("")
+        probe.unlink()
     except OSError as e:
-        print(f"{parser.prog}: error: --out {out}: {e}", file=sys.stderr)
-        return 2
+        return _err(parser, f"--out {out}: {e.strerror or e}", usage=False)
 
+    total = rpm.size * wob.size * (mc.n_samples if mc else 1)
     bar = None
     progress = None
     if not args.no_progress and sys.stderr.isatty():
@@ -88,31 +144,56 @@ def main(argv: list[str] | None = None) -> int:
         from tqdm import tqdm
 
         size = shutil.get_terminal_size()  # falls back to 80 x 24 when a pty reports 0 x 0
-        bar = tqdm(total=rpm.size * wob.size, unit="pt", desc="stability map", ncols=size.columns,
+        bar = tqdm(total=total, unit="run" if mc else "pt", desc="stability map", ncols=size.columns,
                    nrows=size.lines)
 
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
+
+    def log(msg: str) -> None:
+        (bar.write if bar is not None else lambda m: print(m, file=sys.stderr, flush=True))(msg)
+
+    t_compute = time.perf_counter()
+    kw = dict(executor=args.executor, workers=args.workers, scheduler=args.scheduler, progress=progress,
+              connect_timeout_s=args.connect_timeout, stall_timeout_s=args.stall_timeout, log=log)
     try:
-        result = run_map(spec, rpm, wob, executor=args.executor, workers=args.workers,
-                         scheduler=args.scheduler, progress=progress)
+        result = run_mc_map(spec, mc, rpm, wob, **kw) if mc else run_map(spec, rpm, wob, **kw)
     except (KeyboardInterrupt, SweepCancelled):
         print("interrupted", file=sys.stderr)
         return 130
-    except OSError as e:  # e.g. unreachable Dask scheduler
+    except (SchedulerError, OSError) as e:  # Dask scheduler unusable, workers lost, stalled
+        print(f"{parser.prog}: error: {e}", file=sys.stderr)
+        return 1
+    except RuntimeError as e:
         print(f"{parser.prog}: error: {e}", file=sys.stderr)
         return 1
     finally:
         if bar is not None:
             bar.close()
-    from .output import summary, write_all
+    t_written = time.perf_counter()
+    from .output import write_all
 
-    paths = write_all(result, out)
-    s = summary(result)
-    print(f"{s['grid']['n_points']} points in {result.wall_s:.2f} s "
-          f"({result.point_steps_per_s / 1e6:.2f} M point-steps/s, {result.executor} x{result.workers}); "
-          f"stable {s['n_stable']}, unstable {s['n_unstable']}, failed {s['n_failed']}, "
-          f"unsettled {s['n_unsettled']}")
+    paths = write_all(result, out, png=False)
+    t_files = time.perf_counter()
+    if not args.no_png:
+        from .output import PNG_NAME, write_mc_png, write_png
+
+        paths["png"] = out / PNG_NAME
+        (write_mc_png if mc else write_png)(result, paths["png"])
+    t_end = time.perf_counter()
+    n_fail = int(result.failed.sum())
+    head = (f"{result.n_points} points" + (f" x {mc.n_samples} runs" if mc else "")
+            + f" in {result.wall_s:.2f} s ({result.point_steps_per_s / 1e6:.2f} M point-steps/s, "
+              f"{result.executor} x{result.workers}); ")
+    if mc:
+        p = result.stats()["p_stick_slip"]
+        print(head + f"points with P(stick-slip) >= 0.5: {int((p >= 0.5).sum())}, failed runs {n_fail}")
+    else:
+        finite = result.ss[~result.failed]
+        print(head + f"stable {int((finite < 0.5).sum())}, unstable {int((finite >= 0.5).sum())}, "
+              f"failed {n_fail}, unsettled {int(result.unsettled.sum())}")
+    print(f"wall: startup {t_compute - t_start:.2f} s, compute {t_written - t_compute:.2f} s, "
+          f"csv+json {t_files - t_written:.2f} s, png {t_end - t_files:.2f} s", file=sys.stderr)
     for p in paths.values():
         print(p)
     return 0
