@@ -2,14 +2,19 @@
 memory, and the paper's three full maps.
 
     python bench/bench_sweep.py [--numpy-steps 2000] [--kernel-seconds 10] [--no-maps] [--out DIR]
+                                [--mc-samples 100] [--with-sim 2000] [--only-cli]
 
 Prints the machine and load, then
+0. CLI wall time of a small job (20 x 20 grid, 20 s per point, settle 4 s) split into startup
+   (interpreter, imports, validation), compute, CSV+JSON and PNG: the first run and warm runs;
 1. equality check: the numpy baseline and the kernel give the same numbers on a short run;
 2. ns per point-step on the paper grid (23 x 25 = 575 points, hysteretic beta1 = 0.14) for the
    numpy baseline (1 core) and the kernel (1 core, serial), same points, same steps, same run;
-3. executors on a full-size grid: process pool (default) vs threads vs one parallel Simulator;
+3. executors on a full-size grid: threads (default) vs process pool vs one parallel Simulator;
 4. memory: peak Python allocation vs grid size (flat apart from the result);
-5. the paper's three full maps (150 s each, settle 100 s) with the default executor, wall time.
+5. the paper's three full maps (150 s each, settle 100 s) with the default executor, wall time;
+6. (--mc-samples N) a Monte Carlo map 23 x 25 x N runs of 150 s (b0 CV 0.1, correlation 5 s);
+7. (--with-sim HZ) a sim node beside a full map (the CLI, default executor): achieved RTF.
 
 The numpy baseline is the one allowed second implementation of the step and lives here only:
 arrays over points, one numpy expression per operation, the kernel's implicit scheme and
@@ -179,6 +184,39 @@ def make_sim(spec: SweepSpec, rpm: np.ndarray, wob_kn: np.ndarray, parallel: boo
 
 
 # -- sections --------------------------------------------------------------------------------------
+SMALL_JOB = ["--rpm", "50:160:5.7894736842105265", "--wob-kn", "22:267:12.894736842105264",  # 20 x 20
+             "--model", "hysteretic", "--sim-time", "20", "--settle", "4", "--no-progress"]
+
+
+def cli_split(repeats: int = 3) -> None:
+    """The small job through ``python -m drillsim_ros stability_map`` as a user runs it."""
+    import re
+    import subprocess
+    import sys
+    import tempfile
+
+    def once(extra: list[str]) -> tuple[float, dict[str, float]]:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, "-m", "drillsim_ros", "stability_map", *SMALL_JOB, *extra,
+                                "--out", tmp], capture_output=True, text=True, check=True)
+            wall = time.perf_counter() - t0
+        line = p.stderr.splitlines()[-1]  # "wall: startup X s, compute Y s, csv+json Z s, png W s"
+        parts = {k: float(v) for k, v in re.findall(r"(\w[\w+]*) ([0-9.]+) s", line)}
+        return wall, parts
+
+    def show(label: str, wall: float, parts: dict[str, float]) -> None:
+        inner = parts["compute"] + parts["csv+json"] + parts["png"]
+        print(f"  {label:26s}: total {wall:5.2f} s = startup {wall - inner:4.2f} s (interpreter, imports, "
+              f"validation, ROM) + compute {parts['compute']:4.2f} s + csv+json {parts['csv+json']:4.2f} s "
+              f"+ png {parts['png']:4.2f} s")
+
+    show("first run (with PNG)", *once([]))
+    for extra, label in (([], "warm, with PNG"), (["--no-png"], "warm, --no-png")):
+        runs = [once(extra) for _ in range(repeats)]
+        show(f"{label} (best of {repeats})", *min(runs, key=lambda r: r[0]))
+
+
 def check_equal(spec: SweepSpec, steps: int) -> None:
     rng = np.random.default_rng(1)
     rpm, wob = rng.uniform(50, 160, 24), rng.uniform(22, 267, 24)
@@ -241,7 +279,7 @@ def executors(spec: SweepSpec, t_np: float) -> None:
     rpm, wob, rf, wf = paper_points()
     short = SweepSpec(model=spec.model, beta1=spec.beta1, sim_time_s=10.0, settle_time_s=5.0)
     res = {}
-    for ex in ("process", "threads"):
+    for ex in ("threads", "process"):
         c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         s0 = resource.getrusage(resource.RUSAGE_SELF)
         m = run_map(short, rpm, wob, executor=ex)
@@ -295,6 +333,21 @@ def full_maps(out: Path | None) -> float:
             write_all(m, out / name)
     print(f"  three paper maps: {total:.1f} s wall in all")
     return total
+
+
+def monte_carlo(n_samples: int) -> None:
+    from drillsim_ros.sweep.executors import run_mc_map
+    from drillsim_ros.sweep.montecarlo import MonteCarloSpec
+
+    rpm, wob, _, _ = paper_points()
+    spec = SweepSpec(model="hysteretic", beta1=0.14, sim_time_s=150.0, settle_time_s=100.0)
+    mc = MonteCarloSpec(n_samples=n_samples, b0_cv=0.1, b0_corr_s=5.0, seed=0)
+    m = run_mc_map(spec, mc, rpm, wob)
+    p = m.stats()["p_stick_slip"]
+    print(f"  23 x 25 x {n_samples} runs of 150 s: wall {m.wall_s:.1f} s ({m.wall_s / 60:.1f} min), "
+          f"{m.wall_s / m.point_steps * 1e9:.1f} ns/point-step wall, {m.executor} x{m.workers}; "
+          f"failed runs {int(m.failed.sum())}; points with 0 < p < 1: {int(np.sum((p > 0) & (p < 1)))}; "
+          f"{load()}")
 
 
 def sim_beside_sweep(publish_rate_hz: float, quiet_s: float = 10.0) -> None:
@@ -395,15 +448,27 @@ def main() -> None:
     ap.add_argument("--with-sim", type=float, default=None, metavar="HZ",
                     help="also measure a sim node (publish_rate_hz HZ) beside a full map "
                          "(needs ROS_DOMAIN_ID)")
-    ap.add_argument("--only-sim", action="store_true", help="with --with-sim: skip sections 1-5")
+    ap.add_argument("--only-sim", action="store_true", help="with --with-sim: skip sections 0-6")
+    ap.add_argument("--only-cli", action="store_true", help="only section 0 (CLI wall time split)")
+    ap.add_argument("--only-maps", action="store_true", help="only section 5 (the three full maps)")
+    ap.add_argument("--mc-samples", type=int, default=0, metavar="N",
+                    help="also run a 23 x 25 x N Monte Carlo map of 150 s (minutes)")
     args = ap.parse_args()
     spec = SweepSpec(model="hysteretic", beta1=0.14)
     print(f"machine: {machine()}")
     if args.only_sim and args.with_sim:
-        print("6. sim node beside a sweep")
+        print("7. sim node beside a sweep")
         sim_beside_sweep(args.with_sim)
         return
     print(f"start: {load()} (the machine may be shared: compare load with 2 cores)")
+    print("0. CLI wall time, 20 x 20 map of 20 s (settle 4 s)")
+    cli_split()
+    if args.only_cli:
+        return
+    if args.only_maps:
+        print("5. the paper's three full maps: 23 RPM x 25 WOB, 150 s each (settle 100 s)")
+        full_maps(args.out)
+        return
     print("1. numpy baseline vs kernel: same numbers on a short run")
     check_equal(spec, 2000)
     print("2. ns per point-step, paper grid 23 x 25, hysteretic beta1 = 0.14, m = 10")
@@ -415,8 +480,11 @@ def main() -> None:
     if not args.no_maps:
         print("5. the paper's three full maps: 23 RPM x 25 WOB, 150 s each (settle 100 s)")
         full_maps(args.out)
+    if args.mc_samples:
+        print(f"6. Monte Carlo map 23 x 25 x {args.mc_samples} runs, 150 s each")
+        monte_carlo(args.mc_samples)
     if args.with_sim:
-        print("6. sim node beside a sweep")
+        print("7. sim node beside a sweep")
         sim_beside_sweep(args.with_sim)
     print(f"end: {load()}")
 

@@ -3,6 +3,8 @@ failure reporting, settling check, executors bit-identical, cancel, flat memory.
 
 from __future__ import annotations
 
+import os
+import sys
 import threading
 import tracemalloc
 
@@ -166,3 +168,26 @@ def test_measurable_window_rule():
     for t, s in ((0.001, 0.0), (30.0, 20.0), (115.0, 100.0)):
         with pytest.raises(ValueError, match="too short"):
             check_measurable(SweepSpec(sim_time_s=t, settle_time_s=s))
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority") or not sys.platform.startswith("linux"),
+                    reason="per-thread nice is Linux-only")
+def test_thread_executor_runs_at_lowered_priority(monkeypatch):
+    """The default (threads) executor lowers each pool thread's priority, not the caller's, so a
+    real-time sim node beside a sweep keeps its share of the CPU."""
+    from drillsim_ros.sweep import executors
+
+    seen = []
+    orig = executors._unit_map
+
+    def unit(*args, **kw):
+        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return orig(*args, **kw)
+
+    monkeypatch.setattr(executors, "_unit_map", unit)
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    m = run_map(SweepSpec(model="reversible", sim_time_s=1.0, settle_time_s=0.5), np.array([60.0, 120.0]),
+                np.array([100.0]), workers=2, chunk_size=1)
+    assert m.executor == "threads" and len(seen) == 2
+    assert all(p == min(19, mine + executors.WORKER_NICE) for p in seen), (seen, mine)
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
