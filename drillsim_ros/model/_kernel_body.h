@@ -1,0 +1,439 @@
+/* The stepping kernel body: ISA-agnostic, included once per instruction set by _kernel.c with
+ * KFN(name) giving the per-ISA symbol name and a `#pragma GCC target` in force.
+ *
+ * Everything here is plain IEEE double arithmetic (+ - * /, comparisons, bit operations) on
+ * GCC generic vectors of KW lanes; no libm, no FMA (the build uses -ffp-contract=off), no
+ * reassociation. Each vector operation is lane-wise and correctly rounded, so every ISA (AVX-512,
+ * AVX2, SSE2 baseline) produces bit-identical results.
+ *
+ * See _kernel.c for the layouts, the scheme equations and the Newton solver's contract.
+ */
+
+/* ---- lane helpers ------------------------------------------------------------------------- */
+static inline __attribute__((always_inline)) vd KFN(sel)(vl m, vd a, vd b)
+{
+    return (vd)((m & (vl)a) | (~m & (vl)b));
+}
+#define SEL KFN(sel)
+
+static inline __attribute__((always_inline)) vd KFN(vabs)(vd x)
+{
+    return (vd)((vl)x & (vl)VBC(0x7fffffffffffffffLL));
+}
+#define VABS KFN(vabs)
+
+/* horizontal OR / AND of a lane mask (log2(KW) shuffles) */
+static inline __attribute__((always_inline)) long long KFN(vany)(vl m)
+{
+#if KW == 8
+    m |= __builtin_shuffle(m, (vl){4, 5, 6, 7, 0, 1, 2, 3});
+    m |= __builtin_shuffle(m, (vl){2, 3, 0, 1, 6, 7, 4, 5});
+    m |= __builtin_shuffle(m, (vl){1, 0, 3, 2, 5, 4, 7, 6});
+#elif KW == 4
+    m |= __builtin_shuffle(m, (vl){2, 3, 0, 1});
+    m |= __builtin_shuffle(m, (vl){1, 0, 3, 2});
+#elif KW == 2
+    m |= __builtin_shuffle(m, (vl){1, 0});
+#else
+#error "KW must be 2, 4 or 8"
+#endif
+    return m[0];
+}
+#define VANY KFN(vany)
+#define VALL(m) (!VANY(~(m)))
+
+/* lane-wise finite test (not inf, not NaN) */
+static inline __attribute__((always_inline)) vl KFN(vfinite)(vd x)
+{
+    const vl e = (vl)VBC(0x7ff0000000000000LL);
+    return ((vl)x & e) != e;
+}
+
+/* expm1(r) - r - r^2/2 ... as one polynomial: E(r) = r + r^2 Q(r) = expm1(r) for |r| <= ln2/2,
+ * Q a Chebyshev fit of degree 10 (error 1.4e-18), evaluated by Estrin's scheme (short chains). */
+static inline __attribute__((always_inline)) vd KFN(vexpm1_red)(vd r)
+{
+    vd r2 = r * r, r4 = r2 * r2;
+    vd a0 = 0.5 + 0.1666666666666667 * r;
+    vd a1 = 0.04166666666666667 + 0.008333333333326136 * r;
+    vd a2 = 0.0013888888888883748 + 0.00019841269874820627 * r;
+    vd a3 = 2.4801587325547743e-05 + 2.7557255400206422e-06 * r;
+    vd a4 = 2.75572736431103e-07 + 2.5105217004720745e-08 * r;
+    vd b0 = a0 + a1 * r2;
+    vd b1 = a2 + a3 * r2;
+    vd b2 = a4 + 2.0914686968086876e-09 * r2;
+    vd Q = b0 + r4 * (b1 + r4 * b2);
+    return r + r2 * Q;
+}
+
+/* Cody-Waite reduction x = n ln2 + r, |r| <= ln2/2 (n also returned as int64) */
+static inline __attribute__((always_inline)) vd KFN(vexp_reduce)(vd x, vl *ni)
+{
+    const double shift = 0x1.8p52;
+    vd t = x * 1.4426950408889634074 + shift;
+    vd n = t - shift;
+    *ni = (vl)t - (vl)VBCD(shift);
+    return (x - n * 6.93147180369123816490e-01) - n * 1.90821492927058770002e-10;
+}
+
+/* exp(x), <= 1 ulp in the normal range; 0 below -745, inf above 709.78, NaN kept. 2^n is applied
+ * in two exact factors, so subnormal results are right too. */
+static inline __attribute__((always_inline)) vd KFN(vexp)(vd x)
+{
+    x = SEL(x < -746.0, VBCD(-746.0), x);
+    x = SEL(x > 710.0, VBCD(710.0), x);
+    vl ni;
+    vd r = KFN(vexp_reduce)(x, &ni);
+    vd p = 1.0 + KFN(vexpm1_red)(r);
+    vl n1 = (vl)((vu)(ni + 2048) >> 1) - 1024;  /* floor(n / 2) with a logical shift (no AVX2 vpsraq) */
+    vl n2 = ni - n1;
+    vd s1 = (vd)((n1 + 1023) << 52);
+    vd s2 = (vd)((n2 + 1023) << 52);
+    return (p * s1) * s2;
+}
+
+/* log(y) for finite y > 0 (other lanes: garbage, the caller masks them), fdlibm's algorithm
+ * (musl log.c): y = 2^k (1 + f), log = k ln2 + f - hfsq + s (hfsq + R(s^2)), < 1 ulp. */
+static inline __attribute__((always_inline)) vd KFN(vlog)(vd y)
+{
+    vl sub = y < 0x1p-1022;
+    y = SEL(sub, y * 0x1p54, y);
+    vd kadj = SEL(sub, VBCD(-54.0), VBCD(0.0));
+    vl u = (vl)y;
+    u += 0x00095f6200000000LL;                 /* (0x3ff00000 - 0x3fe6a09e) << 32 */
+    vl ke = (vl)((vu)u >> 52);                 /* biased exponent of the shifted value */
+    u = (u & 0x000fffffffffffffLL) + 0x3fe6a09e00000000LL;
+    vd m = (vd)u;
+    vd dk = ((vd)(ke | 0x4330000000000000LL) - (0x1p52 + 1023.0)) + kadj;
+    vd f = m - 1.0;
+    vd hfsq = 0.5 * f * f;
+    vd s = f / (2.0 + f);
+    vd z = s * s;
+    vd w = z * z;
+    vd t1 = w * (3.999999999940941908e-01 + w * (2.222219843214978396e-01 + w * 1.531383769920937332e-01));
+    vd t2 = z * (6.666666666666735130e-01 + w * (2.857142874366239149e-01
+                 + w * (1.818357216161805012e-01 + w * 1.479819860511658591e-01)));
+    vd R = t2 + t1;
+    return s * (hfsq + R) + dk * 1.90821492927058770002e-10 - hfsq + f + dk * 6.93147180369123816490e-01;
+}
+
+/* tanh(z) = E / (E + 2), E = expm1(2 |z|) = 2^n E(r) + (2^n - 1), sign restored; exactly +-1 for
+ * |z| > 19.5 (as the numba kernel). A vector whose lanes all saturate skips the arithmetic. */
+static inline __attribute__((always_inline)) vd KFN(vtanh)(vd z)
+{
+    vd az = VABS(z);
+    vl sat = az > 19.5;
+    vd r1 = VBCD(1.0);
+    if (!VALL(sat)) {
+        vl ni;
+        vd r = KFN(vexp_reduce)(SEL(sat, VBCD(0.0), az + az), &ni);
+        vd sc = (vd)((ni + 1023) << 52);
+        vd e = sc * KFN(vexpm1_red)(r) + (sc - 1.0);
+        r1 = SEL(sat, r1, e / (e + 2.0));
+    }
+    return (vd)((vl)r1 | ((vl)z & (vl)VBC((long long)0x8000000000000000ULL)));
+}
+
+/* Eq. 12 + 13 for KW lanes: T(w, a) with k = (W / W_ref) b0 per lane; with `slope` also
+ * dT/dw and dT/da. `slope` is a compile-time constant after inlining. */
+static inline __attribute__((always_inline)) void KFN(law)(const double *p, int slope, vd w, vd a, vd k,
+                                                           vd *T, vd *Tw, vd *Ta)
+{
+    vd x = p[LAW_SPEED_SCALE] * w;
+    vd y = VABS(x);
+    vd s = SEL(x > 0.0, VBCD(1.0), SEL(x < 0.0, VBCD(-1.0), VBCD(0.0)));
+    vd frac = VBCD(0.0), dfrac = VBCD(0.0);
+    if (p[LAW_B2] != 0.0) {
+        vl pos = y > 0.0;
+        vd ys = SEL(pos, y, VBCD(1.0));
+        vd ly = KFN(vlog)(ys);
+        vd yb4 = KFN(vexp)(p[LAW_B4] * ly);
+        vd b3yb5 = p[LAW_B3] * KFN(vexp)(p[LAW_B5] * ly);
+        vd rden = 1.0 / (1.0 + b3yb5);
+        frac = SEL(pos, p[LAW_B2] * yb4 * rden, VBCD(0.0));
+        if (slope)  /* d frac / dy = frac (b4 - b5 b3 y^b5 / den) / y */
+            dfrac = SEL(pos, frac * (p[LAW_B4] - p[LAW_B5] * b3yb5 * rden) / ys, VBCD(0.0));
+    }
+    vd th = KFN(vtanh)(p[LAW_B1] * x);
+    double ka = p[LAW_BETA2] * p[LAW_ACCEL_SCALE];
+    vd ta = VBCD(0.0);
+    if (p[LAW_BETA1] != 0.0 || !slope)
+        ta = KFN(vtanh)(ka * a);
+    vd h = p[LAW_BETA1] * ta * s;
+    *T = k * (th + s * frac * (1.0 + h));
+    if (slope) {
+        *Tw = k * p[LAW_SPEED_SCALE] * (p[LAW_B1] * (1.0 - th * th) + dfrac * (1.0 + h));
+        *Ta = k * frac * p[LAW_BETA1] * ka * (1.0 - ta * ta);
+    }
+}
+
+/* law over n elements (n a multiple of KW); k computed per element as (W / W_ref) b0 */
+static void KFN(law_array)(const double *p, int slope, const double *w, const double *a, const double *wob,
+                           double *T, double *Tw, double *Ta, Py_ssize_t n)
+{
+    Py_ssize_t i = 0;
+    if (!slope) for (; i + 2 * KW <= n; i += 2 * KW) {  /* two independent chains: more ILP */
+        vd vw, va, vwob, t, tw, ta, vw2, va2, vwob2, t2;
+        memcpy(&vw, w + i, sizeof vw);
+        memcpy(&va, a + i, sizeof va);
+        memcpy(&vwob, wob + i, sizeof vwob);
+        memcpy(&vw2, w + i + KW, sizeof vw);
+        memcpy(&va2, a + i + KW, sizeof va);
+        memcpy(&vwob2, wob + i + KW, sizeof vwob);
+        vd k = vwob / p[LAW_WOB_REF] * p[LAW_B0];
+        vd k2 = vwob2 / p[LAW_WOB_REF] * p[LAW_B0];
+        KFN(law)(p, 0, vw, va, k, &t, &tw, &ta);
+        KFN(law)(p, 0, vw2, va2, k2, &t2, &tw, &ta);
+        memcpy(T + i, &t, sizeof t);
+        memcpy(T + i + KW, &t2, sizeof t);
+    }
+    for (; i < n; i += KW) {
+        vd vw, va, vwob, t, tw, ta;
+        memcpy(&vw, w + i, sizeof vw);
+        memcpy(&va, a + i, sizeof va);
+        memcpy(&vwob, wob + i, sizeof vwob);
+        vd k = vwob / p[LAW_WOB_REF] * p[LAW_B0];
+        if (slope) {
+            KFN(law)(p, 1, vw, va, k, &t, &tw, &ta);
+            memcpy(Tw + i, &tw, sizeof tw);
+            memcpy(Ta + i, &ta, sizeof ta);
+        } else {
+            KFN(law)(p, 0, vw, va, k, &t, &tw, &ta);
+        }
+        memcpy(T + i, &t, sizeof t);
+    }
+}
+
+/* One safeguarded-Newton iteration (rtsafe) on F(w) = w + c T(w, (w - w_prev)/dt) - w* for KW
+ * lanes: evaluates at *w, returns T and partials there, narrows [lo, hi], sets *wn to the next
+ * iterate and *done where converged (F == 0 or correction <= 1e-9 (1 + |w|)). */
+static inline __attribute__((always_inline)) void KFN(newton)(const KParams *K, vd w, vd *lo, vd *hi, vd *dx,
+                                                              vd wstar, vd wprev, vd k, vd *wn, vd *T,
+                                                              vd *Tw, vd *Ta, vl *done)
+{
+    const double c = K->c, inv_dt = K->inv_dt;
+    KFN(law)(K->p, 1, w, (w - wprev) * inv_dt, k, T, Tw, Ta);
+    vd f = w + c * *T - wstar;
+    vl fp = f > 0.0;
+    *hi = SEL(fp, w, *hi);
+    *lo = SEL(fp, *lo, w);
+    vd slope = 1.0 + c * (*Tw + *Ta * inv_dt);
+    vd step = SEL(slope > 0.0, f / slope, 2.0 * *dx);
+    vd wnew = w - step;
+    vl bis = ~((*lo < wnew) & (wnew < *hi)) | (VABS(step) > 0.5 * *dx);
+    vd mid = 0.5 * (*lo + *hi);
+    wnew = SEL(bis, mid, wnew);
+    step = SEL(bis, w - mid, step);
+    *dx = VABS(step);
+    *done = (f == 0.0) | (*dx <= 1e-9 * (1.0 + VABS(w)));
+    *wn = wnew;
+}
+
+#define LDV(arr, i) (*(vd *)((arr) + (i)))
+#define STV(arr, i, val) (*(vd *)((arr) + (i)) = (val))
+
+/* Implicit scheme, the Newton part of one step for the whole tile: solve for every lane, leaving
+ * (w, T, dT/dw, dT/da, iterations) in tl->rw, rt, rtw, rta, rit. Iteration 1 runs on all
+ * vectors; unconverged lanes are then compacted and iterated KW at a time. */
+static void KFN(solve_tile)(const KParams *K, KTile *tl)
+{
+    const int nl = tl->nl;
+    int np = 0;
+    for (int i = 0; i < nl; i += 2 * KW) {
+        /* iteration 1 on two vectors (independent chains, for ILP); the second may be absent */
+        const int two = i + KW < nl;
+        vd lo[2], hi[2], dx[2], wn[2], ws[2], w[2], T, Tw, Ta;
+        vl done[2];
+        for (int h = 0; h < 2; h++) {
+            int o = i + (two ? h * KW : 0);
+            ws[h] = LDV(tl->wstar, o);
+            vd ctb = LDV(tl->ctb, o), g = LDV(tl->guess, o);
+            lo[h] = ws[h] - ctb;
+            hi[h] = ws[h] + ctb;
+            w[h] = SEL(lo[h] > g, lo[h], g);
+            w[h] = SEL(hi[h] < w[h], hi[h], w[h]);
+            dx[h] = hi[h] - lo[h];
+        }
+        for (int h = 0; h < 1 + two; h++) {
+            int o = i + h * KW;
+            KFN(newton)(K, w[h], &lo[h], &hi[h], &dx[h], ws[h], LDV(tl->w, o), LDV(tl->k, o), &wn[h], &T, &Tw, &Ta,
+                        &done[h]);
+            STV(tl->rw, o, w[h]);
+            STV(tl->rt, o, T);
+            STV(tl->rtw, o, Tw);
+            STV(tl->rta, o, Ta);
+        }
+        for (int h = 0; h < 1 + two; h++) {
+            int o = i + h * KW;
+            vl notdone = ~done[h];
+            if (!VANY(notdone))
+                continue;
+            for (int l = 0; l < KW; l++) {
+                if (!notdone[l])
+                    continue;
+                int j = np++;
+                tl->cidx[j] = o + l;
+                tl->cw[j] = wn[h][l];
+                tl->clo[j] = lo[h][l];
+                tl->chi[j] = hi[h][l];
+                tl->cdx[j] = dx[h][l];
+                tl->cws[j] = ws[h][l];
+                tl->cwp[j] = tl->w[o + l];
+                tl->ck[j] = tl->k[o + l];
+            }
+        }
+    }
+    for (int i = 0; i < nl; i++)
+        tl->rit[i] = 1.0;
+    for (int it = 1; np > 0; it++) {
+        /* pad the last vector with copies of lane 0 (finite, harmless; results ignored) */
+        int npad = (np + KW - 1) / KW * KW;
+        for (int j = np; j < npad; j++) {
+            tl->cw[j] = tl->cw[0]; tl->clo[j] = tl->clo[0]; tl->chi[j] = tl->chi[0];
+            tl->cdx[j] = tl->cdx[0]; tl->cws[j] = tl->cws[0]; tl->cwp[j] = tl->cwp[0];
+            tl->ck[j] = tl->ck[0];
+        }
+        if (it == NEWTON_MAX_IT) {
+            /* the numba kernel's exit: evaluate at the last iterate; no root if still wide */
+            for (int i = 0; i < npad; i += KW) {
+                vd T, Tw, Ta, w = LDV(tl->cw, i);
+                KFN(law)(K->p, 1, w, (w - LDV(tl->cwp, i)) * K->inv_dt, LDV(tl->ck, i), &T, &Tw, &Ta);
+                STV(tl->ct, i, T); STV(tl->ctw, i, Tw); STV(tl->cta, i, Ta);
+            }
+            for (int j = 0; j < np; j++) {
+                int d = tl->cidx[j];
+                tl->rw[d] = tl->cw[j]; tl->rt[d] = tl->ct[j]; tl->rtw[d] = tl->ctw[j];
+                tl->rta[d] = tl->cta[j];
+                tl->rit[d] = (tl->chi[j] - tl->clo[j] < 1e-9) ? (double)NEWTON_MAX_IT : -1.0;
+            }
+            break;
+        }
+        for (int i = 0; i < npad; i += KW) {
+            vd lo = LDV(tl->clo, i), hi = LDV(tl->chi, i), dx = LDV(tl->cdx, i), w = LDV(tl->cw, i);
+            vd wn, T, Tw, Ta;
+            vl done;
+            KFN(newton)(K, w, &lo, &hi, &dx, LDV(tl->cws, i), LDV(tl->cwp, i), LDV(tl->ck, i), &wn, &T, &Tw,
+                        &Ta, &done);
+            STV(tl->clo, i, lo); STV(tl->chi, i, hi); STV(tl->cdx, i, dx);
+            STV(tl->ct, i, T); STV(tl->ctw, i, Tw); STV(tl->cta, i, Ta);
+            STV(tl->cwn, i, wn);
+            *(vl *)(tl->cdone + i) = done;
+        }
+        int n2 = 0;
+        for (int j = 0; j < np; j++) {
+            if (tl->cdone[j]) {
+                int d = tl->cidx[j];
+                tl->rw[d] = tl->cw[j]; tl->rt[d] = tl->ct[j]; tl->rtw[d] = tl->ctw[j];
+                tl->rta[d] = tl->cta[j]; tl->rit[d] = (double)(it + 1);
+            } else {
+                tl->cidx[n2] = tl->cidx[j]; tl->cw[n2] = tl->cwn[j]; tl->clo[n2] = tl->clo[j];
+                tl->chi[n2] = tl->chi[j]; tl->cdx[n2] = tl->cdx[j]; tl->cws[n2] = tl->cws[j];
+                tl->cwp[n2] = tl->cwp[j]; tl->ck[n2] = tl->ck[j];
+                n2++;
+            }
+        }
+        np = n2;
+    }
+}
+
+/* Advance one tile by n_steps (see _kernel.c). Returns nothing; bad lanes are handed to
+ * tile_kill (scatter + dead state) at the step where they fail. */
+static void KFN(run_tile)(const KParams *K, const KState *S, KTile *tl, long n_steps)
+{
+    const int m = K->m, nl = tl->nl;
+    const double dt = K->dt, inv_dt = K->inv_dt, c = K->c, amax = K->amax;
+    const double inv_tdd = 1.0 / (K->tau > dt ? K->tau : dt);
+    const double *kk = K->kk, *dd = K->dd, *phib = K->phib, *r = K->r;
+    const double *inv = K->inv, *dpi = K->dphib_inv;
+    double *q = tl->q, *v = tl->v;
+    const int paper = K->scheme == SCHEME_PAPER;
+    for (long step = 0; step < n_steps; step++) {
+        /* phase A: top drive, elastic part, law (paper) or first guess (implicit) */
+        for (int i = 0; i < nl; i += KW) {
+            vd om = LDV(tl->om, i);
+            vd a = (LDV(tl->om_set, i) - om) * inv_tdd;
+            a = SEL(-amax > a, VBCD(-amax), a);
+            vd om_dot = SEL(amax < a, VBCD(amax), a);
+            vd om_new = om + dt * om_dot;
+            STV(tl->om_dot, i, om_dot);
+            STV(tl->om, i, om_new);
+            if (paper) {
+                vd T, dum1, dum2;
+                KFN(law)(K->p, 0, LDV(tl->w, i), LDV(tl->acc, i), LDV(tl->k, i), &T, &dum1, &dum2);
+                vd dv_bit = VBCD(0.0), w_new = om_new;
+                for (int j = 0; j < m; j++) {
+                    double *qj = q + j * TILE_MAX + i, *vj_ = v + j * TILE_MAX + i;
+                    vd vj = *(vd *)vj_, qv = *(vd *)qj;
+                    vd vn = vj + dt * ((((-phib[j]) * T - dd[j] * vj) - kk[j] * qv) - r[j] * om_dot);
+                    *(vd *)qj = qv + dt * vj;
+                    dv_bit += phib[j] * (vn - vj);
+                    *(vd *)vj_ = vn;
+                }
+                for (int j = 0; j < m; j++)
+                    w_new += phib[j] * *(vd *)(v + j * TILE_MAX + i);
+                STV(tl->acc, i, dv_bit * inv_dt + om_dot);
+                STV(tl->rw, i, w_new);
+                STV(tl->rt, i, T);
+            } else {
+                /* the linearised first guess's coefficients do not depend on w*: off the chain */
+                vd tw = LDV(tl->t_w, i), ta = LDV(tl->t_a, i), T = LDV(tl->torque, i);
+                vd lin = tw + ta * inv_dt;
+                vd den = 1.0 + c * lin;
+                vl lint = den > 0.5;
+                vd rden = 1.0 / SEL(lint, den, VBCD(1.0));
+                vd gc = c * lin * LDV(tl->w, i) - c * (T - ta * LDV(tl->acc, i));
+                vd w_odd = VBCD(0.0), w_star = om_new;  /* two partial sums: half the add chain */
+                for (int j = 0; j < m; j++) {
+                    double *vj_ = v + j * TILE_MAX + i;
+                    vd vj = (*(vd *)vj_ - dt * (kk[j] * *(vd *)(q + j * TILE_MAX + i) + r[j] * om_dot)) * inv[j];
+                    *(vd *)vj_ = vj;
+                    if (j & 1)
+                        w_odd += phib[j] * vj;
+                    else
+                        w_star += phib[j] * vj;
+                }
+                w_star += w_odd;
+                STV(tl->guess, i, SEL(lint, (w_star + gc) * rden, w_star - c * T));
+                STV(tl->wstar, i, w_star);
+            }
+        }
+        if (!paper)
+            KFN(solve_tile)(K, tl);
+        /* phase C: apply the bit torque, statistics, health */
+        vl badacc = (vl)VBC(0);
+        for (int i = 0; i < nl; i += KW) {
+            vd w_new = LDV(tl->rw, i), T = LDV(tl->rt, i);
+            vl bad = (vl)VBC(0);
+            if (!paper) {
+                for (int j = 0; j < m; j++) {
+                    double *vj_ = v + j * TILE_MAX + i, *qj = q + j * TILE_MAX + i;
+                    vd vj = *(vd *)vj_ - dpi[j] * T;
+                    *(vd *)vj_ = vj;
+                    *(vd *)qj = *(vd *)qj + dt * vj;
+                }
+                vd its = LDV(tl->rit, i);
+                bad = its < 0.0;
+                STV(tl->n_it, i, LDV(tl->n_it, i) + VABS(its));
+                STV(tl->acc, i, (w_new - LDV(tl->w, i)) * inv_dt);
+                STV(tl->t_w, i, LDV(tl->rtw, i));
+                STV(tl->t_a, i, LDV(tl->rta, i));
+            }
+            STV(tl->w, i, w_new);
+            STV(tl->torque, i, T);
+            STV(tl->theta, i, LDV(tl->theta, i) + dt * LDV(tl->om, i));
+            STV(tl->t, i, LDV(tl->t, i) + dt);
+            bad |= ~(KFN(vfinite)(w_new) & KFN(vfinite)(T)) | (VABS(w_new) > SPEED_LIMIT);
+            badacc |= bad;
+            vd wmin = LDV(tl->wmin, i), wmax = LDV(tl->wmax, i);
+            STV(tl->wmin, i, SEL(w_new < wmin, w_new, wmin));
+            STV(tl->wmax, i, SEL(w_new > wmax, w_new, wmax));
+            STV(tl->nst, i, LDV(tl->nst, i) + 1.0);
+            STV(tl->sum_t, i, LDV(tl->sum_t, i) + T);
+            STV(tl->sum_w, i, LDV(tl->sum_w, i) + w_new);
+        }
+        if (S->n_rec > 0 && (step + 1) % S->rec_every == 0 && (step + 1) / S->rec_every - 1 < S->n_rec)
+            tile_record(K, S, tl, (step + 1) / S->rec_every - 1);
+        if (VANY(badacc))
+            tile_health(K, S, tl);
+    }
+}
