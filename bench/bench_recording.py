@@ -90,7 +90,7 @@ def _time(label: str, fn, repeat: int = 3) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=20.0, help="recorded seconds at 2000 Hz")
-    ap.add_argument("--old-commit", default="01cbd06", help="git commit with the pre-mcap hand-written reader")
+    ap.add_argument("--old-commit", default="01cbd06", help="commit with the pre-mcap reader")
     a = ap.parse_args()
     print(machine())
     from mcap.reader import make_reader

@@ -673,3 +673,167 @@ def test_write_failure_contract_with_a_failing_file(tmp_path: Path):
     with pytest.raises(RecordingError, match="recover with"):
         rec.close()
     assert [m.data for *_, m in read_messages(p.with_name(p.name + ".part"))] == [float(i) for i in range(10)]
+
+
+# ------------------------------------------------------------------ recovery past damage (issue 8 item 13)
+def _top_records(data: bytes) -> list[tuple[int, int]]:
+    """(offset, opcode) of the top-level records of an intact file."""
+    out, o = [], 8
+    while o + 9 <= len(data) - 8:
+        op, ln = struct.unpack_from("<BQ", data, o)
+        out.append((o, op))
+        o += 9 + ln
+    return out
+
+
+def _damaged_copy(tmp_path: Path, recorded: Path, name: str, offset: int, bad: bytes,
+                  part: bool = False) -> Path:
+    """A copy of ``recorded`` with ``bad`` written at ``offset``; ``part``: cut where a crash
+    after the last chunk would leave it (no metadata record, no summary)."""
+    data = bytearray(recorded.read_bytes())
+    data[offset:offset + len(bad)] = bad
+    if part:
+        meta = next(o for o, op in _top_records(recorded.read_bytes()) if op == 0x0C)
+        data = data[:meta]
+    p = tmp_path / (name + (".mcap.part" if part else ".mcap"))
+    p.write_bytes(bytes(data))
+    return p
+
+
+def _cli_recover(src: Path, capsys) -> tuple[int, str, Path]:
+    from drillsim_ros.nodes import replay
+    out = src.with_name(src.name.split(".")[0] + "_recovered.mcap")
+    code = replay.main(["--recover", str(src), str(out)])
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.out + cap.err
+    return code, cap.out + cap.err, out
+
+
+def _originals(recorded: Path) -> dict[tuple[str, int], tuple[int, bytes]]:
+    from drillsim_ros.recording import read_raw
+    return {(m.channel.topic, m.sequence): (m.log_time_ns, m.data) for m in read_raw(recorded)}
+
+
+def _assert_subset(out: Path, orig: dict) -> dict[str, int]:
+    """Every recovered message is an original one (topic, sequence, time, bytes); counts per topic."""
+    from drillsim_ros.recording import read_raw
+    counts: dict[str, int] = {}
+    for m in read_raw(out):
+        assert orig[(m.channel.topic, m.sequence)] == (m.log_time_ns, m.data)
+        counts[m.channel.topic] = counts.get(m.channel.topic, 0) + 1
+    return counts
+
+
+ALL = {"/bit/speed": 3000, "/joint_states": 3000, "/wob_setpoint": 3, "/clock": 3000, "/diagnostics": 3}
+BAD8 = b"\xde\xad\xbe\xef\x01\x02\x03\x04"
+
+
+def test_recover_past_damaged_schema_record(tmp_path: Path, recorded: Path, capsys):
+    orig = _originals(recorded)
+    schemas = [o for o, op in _top_records(recorded.read_bytes()) if op == 0x03]
+    # complete file: 8 bytes over the JointState schema's length field; the summary keeps a copy
+    code, text, out = _cli_recover(_damaged_copy(tmp_path, recorded, "schema", schemas[1] + 1, BAD8), capsys)
+    assert code == 1 and "DAMAGE bytes" in text and "recovered 9006 messages" in text, text
+    assert _assert_subset(out, orig) == ALL
+    # unfinished recording (no summary): the schema is rebuilt from the installed type (type hash)
+    code, text, out = _cli_recover(
+        _damaged_copy(tmp_path, recorded, "schema_part", schemas[1] + 1, BAD8, part=True), capsys)
+    assert code == 1 and "rebuilt from the installed sensor_msgs/msg/JointState" in text, text
+    assert _assert_subset(out, orig) == ALL
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        assert reader.message_count == 9006
+
+
+def test_recover_past_corrupted_chunk_length_and_payload(tmp_path: Path, recorded: Path, capsys):
+    orig = _originals(recorded)
+    data = recorded.read_bytes()
+    chunks = [o for o, op in _top_records(data) if op == 0x06]
+    for length in (0x123456789ABC, 1000):  # beyond the file; inside the chunk
+        for part in (False, True):
+            src = _damaged_copy(tmp_path, recorded, f"len{length}{part}", chunks[3] + 1,
+                                struct.pack("<Q", length), part=part)
+            code, text, out = _cli_recover(src, capsys)
+            assert code == 1 and "length field corrupt" in text, text
+            assert _assert_subset(out, orig) == ALL  # nothing lost: the chunk's own size fields suffice
+    # a corrupt payload (CRC fails): that chunk's messages are lost, counted per topic with their times
+    with open(recorded, "rb") as fh:
+        ci = next(c for c in make_reader(fh).get_summary().chunk_indexes if c.chunk_start_offset == chunks[5])
+    in_chunk = {}
+    for m in _chunk_messages(recorded, ci):
+        in_chunk[m.channel_id] = in_chunk.get(m.channel_id, 0) + 1
+    for part in (False, True):
+        src = _damaged_copy(tmp_path, recorded, f"payload{part}", chunks[5] + 200, BAD8, part=part)
+        code, text, out = _cli_recover(src, capsys)
+        got = _assert_subset(out, orig)
+        assert code == 1 and "corrupt chunk" in text, text
+        lost = {t: ALL[t] - got.get(t, 0) for t in ALL if ALL[t] != got.get(t, 0)}
+        assert sum(lost.values()) == sum(in_chunk.values()) > 0
+        assert f"LOST {sum(lost.values())} messages: " in text
+        assert f"LOST log time {ci.message_start_time / 1e9:.6f}-{ci.message_end_time / 1e9:.6f} s" in text
+
+
+def test_recover_past_corrupted_channel_record(tmp_path: Path, recorded: Path, capsys):
+    orig = _originals(recorded)
+    chans = [o for o, op in _top_records(recorded.read_bytes()) if op == 0x04]
+    code, text, out = _cli_recover(_damaged_copy(tmp_path, recorded, "chan", chans[1] + 9, BAD8), capsys)
+    assert code == 1 and "DAMAGE bytes" in text, text
+    assert _assert_subset(out, orig) == ALL  # the summary's copy of the channel
+    # no summary: /joint_states' channel record is gone; its messages are reported, not dropped silently
+    code, text, out = _cli_recover(_damaged_copy(tmp_path, recorded, "chan_part", chans[1] + 9, BAD8,
+                                                 part=True), capsys)
+    assert code == 1 and "LOST at least 3000 messages: <channel 2, record lost> 3000" in text, text
+    assert "LOST log time 3.000000-4.499500 s" in text
+    assert _assert_subset(out, orig) == {t: n for t, n in ALL.items() if t != "/joint_states"}
+
+
+def test_recover_random_damage_never_invents_and_counts(tmp_path: Path, recorded: Path):
+    """Seeded random 8-byte damage: no exception, only original messages, exact counts with a summary."""
+    import random
+
+    orig = _originals(recorded)
+    data = recorded.read_bytes()
+    rng = random.Random(8)
+    for k in range(12):
+        b = bytearray(data)
+        off = rng.randrange(8, len(b) - 8)
+        b[off:off + 8] = rng.randbytes(8)
+        src = tmp_path / f"fuzz{k}.mcap"
+        src.write_bytes(bytes(b))
+        out = tmp_path / f"fuzz{k}_out.mcap"
+        rep = recover(src, out)
+        got = sum(_assert_subset(out, orig).values())
+        assert got == rep.messages
+        if not rep.lost_unknown:
+            assert rep.messages + rep.lost_messages == len(orig), (off, rep.lines())
+        if not rep.damaged:
+            assert rep.messages == len(orig), off
+
+
+def test_recover_refuses_to_overwrite(tmp_path: Path, recorded: Path):
+    out = tmp_path / "exists.mcap"
+    out.write_bytes(b"keep me")
+    with pytest.raises(RecordingError, match="exists"):
+        recover(recorded, out)
+    assert out.read_bytes() == b"keep me"
+
+
+def test_non_ros_mcap_is_refused_by_read_messages(tmp_path: Path):
+    p = tmp_path / "json.mcap"
+    _write_json_mcap(p)
+    with pytest.raises(RecordingError, match="json-encoded messages"):
+        list(read_messages(p))
+
+
+def _write_json_mcap(path: Path) -> None:
+    import json
+
+    from mcap.writer import Writer
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema("speed", "jsonschema", b'{"type": "object"}')
+        cid = w.register_channel("/bit/speed", "json", sid)
+        for i in range(10):
+            w.add_message(cid, log_time=i, publish_time=i, data=json.dumps({"data": i}).encode())
+        w.finish()

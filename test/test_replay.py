@@ -168,3 +168,49 @@ def test_bad_arguments_exit_2(recording: Path, tmp_path: Path, capsys):
         replay.main(["--help"])
     assert exc.value.code == 0
     assert "--rate" in capsys.readouterr().out
+
+
+def test_replay_of_unfinished_recording_warns_and_exits_1(recording: Path, listener: Listener, start_exe,
+                                                          tmp_path: Path):
+    """issue 8 item 13: a truncated file plays its intact part, with a warning and exit 1."""
+    import struct
+
+    data = recording.read_bytes()
+    o = 8
+    while True:  # cut where a crash after the last chunk leaves the file: before the metadata record
+        op, ln = struct.unpack_from("<BQ", data, o)
+        if op == 0x0C:
+            break
+        o += 9 + ln
+    part = tmp_path / "cut.mcap.part"
+    part.write_bytes(data[:o])
+    listener.clear()
+    proc = start_exe("replay", str(part), "--rate", "4", "--wait-for-subscribers")
+    assert proc.wait(60) == 1
+    log = proc.log_path.read_text()
+    assert "not a finished recording" in log and "--recover" in log and "Traceback" not in log, log
+    assert wait_for(lambda: len(listener.speed) >= N, 5.0)
+    assert [v for _, v in listener.speed] == [10.0 + 0.25 * i for i in range(N)]
+
+
+def test_replay_of_non_ros_mcap_warns_and_exits_1(start_exe, tmp_path: Path):
+    import json
+
+    from mcap.writer import Writer
+
+    p = tmp_path / "json.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        cid = w.register_channel("/bit/speed", "json", w.register_schema("s", "jsonschema", b"{}"))
+        for i in range(10):
+            w.add_message(cid, log_time=i, publish_time=i, data=json.dumps({"data": i}).encode())
+        w.finish()
+    for f in (p, tmp_path / "garbage.mcap"):
+        if f.name == "garbage.mcap":
+            f.write_bytes(b"\x89MCAP0\r\n" + b"\x07" * 100)
+        proc = start_exe("replay", str(f))
+        assert proc.wait(60) == 1
+        log = proc.log_path.read_text()
+        assert "Traceback" not in log, log
+    assert "no ROS 2 (CDR) topic" in (tmp_path / "exe0_replay.log").read_text()

@@ -14,8 +14,14 @@ with ``--no-clock`` no clock is generated and a recorded ``/clock`` is replayed 
 With ``--loop`` playback restarts at the end; the clock keeps increasing (offset by the recording
 span plus one sample period) so ``use_sim_time`` nodes never see time jump back.
 
-``--recover`` rewrites the intact part of a truncated recording (after SIGKILL/power loss) as a
-valid MCAP and exits (no ROS needed).
+``--recover`` rewrites every intact message of a truncated or damaged recording as a valid MCAP,
+resynchronising past damage, prints what was lost and exits (no ROS needed): 0 if the input was
+intact (a recording cut off by a crash counts as intact up to the cut), 1 if it was damaged or
+anything is known to be lost, or if it is not an MCAP file.
+
+Playing a file that is not a finished recording (truncated, damaged) plays what is intact, warns,
+and exits 1; topics that are not ROS 2 CDR (e.g. JSON from another tool) are skipped with a
+warning (exit 1; nothing replayable: exit 1 at once).
 """
 
 from __future__ import annotations
@@ -76,15 +82,16 @@ def _recover(src: str, dst: str) -> int:
 
     try:
         rep = recover(src, dst)
-    except (RecordingError, ValueError, OSError) as exc:
+    except (RecordingError, OSError) as exc:
         print(f"recover failed: {exc}", file=sys.stderr)
         return 1
-    span = (rep.end_ns - rep.start_ns) / 1e9 if rep.messages else 0.0
-    cut = "complete input" if rep.input_complete else f"input cut at byte {rep.truncated_at}"
-    print(f"recovered {rep.messages} messages in {rep.chunks} chunks ({span:.3f} s, {cut}"
-          + (f", {rep.bad_chunks} corrupt chunks skipped" if rep.bad_chunks else "") + f") -> {dst}")
-    for topic, n in rep.topics.items():
-        print(f"  {topic}: {n}")
+    lines = rep.lines()
+    lines[0] += f" -> {dst}"
+    print("\n".join(lines))
+    if rep.damaged:
+        print(f"WARNING: {src} was damaged; see DAMAGE/LOST above ({rep.lost_messages} messages known lost"
+              + (", more may be" if rep.lost_unknown else "") + ")", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -92,13 +99,17 @@ class Player:
     """Publishers for the recorded topics plus the pacing loop (rclpy node passed in)."""
 
     def __init__(self, node, path: str, topics: list[str] | None, clock: bool) -> None:
-        from ..recording import channels
+        from ..recording import RecordingError, ScanResult, channels, is_complete
         from ..recording.qos import qos_from_yaml
         from ..recording.schemas import message_class
 
         self.node = node
         self.path = path
+        self.complete = is_complete(path)
+        self.scan = ScanResult()  # what reading a file without a summary skipped
         infos = channels(path)
+        if not infos:
+            raise RecordingError(f"{path}: no topics found (empty, damaged, or not a recording)")
         if topics is not None:
             missing = [t for t in topics if t not in infos]
             if missing:
@@ -113,8 +124,9 @@ class Player:
         self.skipped: dict[str, str] = {}
         for t in selected:
             info = infos[t]
-            if info.message_encoding != "cdr":
-                self.skipped[t] = f"encoding {info.message_encoding!r}"
+            if not info.is_ros2:
+                self.skipped[t] = (f"message encoding {info.message_encoding!r}, "
+                                   f"schema encoding {info.schema_encoding!r}")
                 continue
             try:
                 cls = message_class(info.msg_type)
@@ -125,7 +137,10 @@ class Player:
             qos = profiles[0] if profiles else 10
             self.publishers[t] = node.create_publisher(cls, t, qos)
         for t, why in self.skipped.items():
-            node.get_logger().warning(f"not replaying {t}: {why}")
+            node.get_logger().warning(f"not replaying {t}: {why} (not a ROS 2 CDR topic)")
+        if not self.publishers:
+            raise RecordingError(f"{path}: no ROS 2 (CDR) topic to replay"
+                                 + (f" (skipped: {', '.join(self.skipped)})" if self.skipped else ""))
         self.clock_pub = None
         if clock:
             from rclpy.qos import QoSProfile
@@ -149,8 +164,23 @@ class Player:
         return False
 
     def _messages(self) -> Iterator:
-        from ..recording import read_raw
-        return read_raw(self.path, list(self.publishers))
+        from ..recording import ScanResult, read_raw
+        self.scan = ScanResult()
+        return read_raw(self.path, list(self.publishers), result=self.scan)
+
+    def problems(self) -> list[str]:
+        """Why this replay is not of a whole, finished recording (empty if it is)."""
+        out = []
+        if not self.complete:
+            out.append(f"{self.path} is not a finished recording (no summary: cut off or still being "
+                       f"written); only its intact part is played; recover it with: python -m drillsim_ros "
+                       f"replay --recover {self.path} OUT.mcap")
+        if self.scan.damage or self.scan.bad_chunks:
+            out.append(f"{self.path} is damaged: {len(self.scan.damage)} unreadable regions and "
+                       f"{len(self.scan.bad_chunks)} corrupt chunks skipped")
+        if self.skipped:
+            out.append("topics not replayed: " + ", ".join(self.skipped))
+        return out
 
     def play(self, rate: float, loop: bool, clock_hz: float) -> int:
         """Play once (or until stopped with ``loop``); returns messages published."""
@@ -225,9 +255,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             player = Player(node, args.file, args.topics, clock=not args.no_clock)
-        except (ValueError, RecordingError) as exc:
+        except RecordingError as exc:
             print(f"replay: {exc}", file=sys.stderr)
-            return 2 if isinstance(exc, ValueError) else 1
+            return 1
+        except ValueError as exc:
+            print(f"replay: {exc}", file=sys.stderr)
+            return 2
 
         def _stop(*_: object) -> None:
             player.stop = True
@@ -235,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGINT, _stop)
         signal.signal(signal.SIGTERM, _stop)
         log = node.get_logger()
+        for why in player.problems():
+            log.warning(why)
         if args.wait_for_subscribers and not player.wait_for_subscribers(args.wait_timeout):
             log.warning("not every topic has a subscriber; playing anyway")
         end = time.monotonic() + args.delay
@@ -252,7 +287,10 @@ def main(argv: list[str] | None = None) -> int:
         log.info(f"published {n} messages in {time.monotonic() - t0:.3f} s "
                  f"(max {player.max_late_s * 1e3:.1f} ms behind schedule, {player.late_count} > 5 ms late): "
                  + ", ".join(f"{t}={c}" for t, c in player.counts.items()))
-        return 0
+        problems = player.problems()
+        for why in problems:
+            log.warning(why)
+        return 1 if problems else 0
     finally:
         node.destroy_node()
         if rclpy.ok():

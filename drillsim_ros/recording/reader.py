@@ -17,6 +17,7 @@ file, checks each record's plausibility, and searches for the next valid record 
 
 from __future__ import annotations
 
+import itertools
 import mmap
 import os
 import re
@@ -467,16 +468,24 @@ class _Definitions:
         return None
 
 
-def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+def is_complete(path: str | os.PathLike[str]) -> bool:
+    """True if ``path`` is a finished MCAP file (footer and a readable summary with chunk indexes)."""
+    summary = _summary(path)
+    return summary is not None and bool(summary.chunk_indexes or summary.channels)
+
+
+def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
+             result: ScanResult | None = None) -> Iterator[RawMessage]:
     """Recorded messages as RawMessage (CDR bytes); log-time order if the file is complete.
 
     Complete files: ``_read_raw_chunked`` (chunk + message indexes); files without a usable
-    summary (``.part``, damaged): the tolerant ``scan`` in file order.
+    summary (``.part``, damaged): the tolerant ``scan`` in file order, which fills ``result``
+    (what it skipped) when given.
     """
     want = set(topics) if topics is not None else None
     summary = _summary(path)
     if summary is None or not summary.chunk_indexes:
-        yield from _read_raw_scan(path, want)
+        yield from _read_raw_scan(path, want, result)
     elif summary.statistics is None or summary.statistics.chunk_count != len(summary.chunk_indexes):
         yield from _read_raw_library(path, summary, want)  # a summary we did not write: let mcap do it
     else:
@@ -604,9 +613,10 @@ def _read_raw_chunked(path: str | os.PathLike[str], summary: Summary, want: set[
             raise _damaged(path, exc) from exc
 
 
-def _read_raw_scan(path: str | os.PathLike[str], want: set[str] | None) -> Iterator[RawMessage]:
+def _read_raw_scan(path: str | os.PathLike[str], want: set[str] | None,
+                   result: ScanResult | None = None) -> Iterator[RawMessage]:
     defs = _Definitions()
-    for kind, rec in scan(path):
+    for kind, rec in scan(path, result):
         if kind == "message":
             info = defs.infos.get(rec.channel_id)
             if info is None or (want is not None and info.topic not in want):
@@ -681,12 +691,13 @@ class RecoveryReport:
         if self.bad_chunks:
             out.append(f"DAMAGE {self.bad_chunks} corrupt chunk(s) skipped")
         if self.lost_by_topic:
-            out.append(f"LOST {self.lost_messages} messages: "
+            out.append(f"LOST {'at least ' if self.lost_unknown else ''}{self.lost_messages} messages: "
                        + ", ".join(f"{t} {n}" for t, n in self.lost_by_topic.items()))
         for a, b in self.lost_ranges_ns:
             out.append(f"LOST log time {a / 1e9:.6f}-{b / 1e9:.6f} s")
         if self.lost_unknown:
-            out.append("LOST an unknown number of messages in the damaged bytes")
+            out.append("LOST an unknown number of messages: the damaged bytes may have held some, "
+                       "and without a summary they cannot be counted")
         out.extend(f"note: {n}" for n in self.notes)
         return out
 
@@ -696,10 +707,13 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
     """Rewrite every intact message of ``src`` (a ``.part`` after a crash, or a damaged file) into ``dst``.
 
     Schemas, channels (with their QoS/type-hash metadata) and message times/sequences are kept;
-    definitions are taken from wherever they survive (data section, inside chunks, the summary).
-    A new summary and rosbag2 metadata record are written; ``dst`` is written as ``dst.part`` and
-    renamed when complete. The report says what was lost (``RecoveryReport.damaged``). Raises
-    RecordingError if ``src`` is not MCAP, if ``dst`` exists (unless ``overwrite``) or is ``src``.
+    definitions are taken from wherever they survive (data section, inside chunks, the summary),
+    and a lost ``ros2msg`` schema is rebuilt from the installed type whose hash the channel's
+    ``topic_type_hash`` names. A new summary and rosbag2 metadata record are written; ``dst`` is
+    written as ``dst.part`` and renamed when complete. What was lost is counted from the summary's
+    statistics, the message indexes of corrupt chunks and gaps in per-topic sequence numbers
+    (``RecoveryReport``). Raises RecordingError if ``src`` is not MCAP, or ``dst`` is ``src`` or
+    exists (unless ``overwrite``).
     """
     from .writer import McapRecorder
 
@@ -713,9 +727,9 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
     if summary is not None:
         for sc in summary.schemas.values():
             defs.add("schema", sc)
-    counts: dict[int, int] = {}
-    pending: dict[int, list[Message]] = {}  # messages whose channel record is not known yet
-    t0, t1, n = -1, 0, 0
+    seqs: dict[int, list[tuple[int, int]]] = {}  # channel -> (sequence, log time) of kept messages
+    pending: dict[int, list[Message]] = {}  # messages whose channel/schema is not known (yet)
+    notes: list[str] = []
     tmp = dst.with_name(dst.name + ".part")
     if tmp.resolve() == src.resolve():
         tmp = dst.with_name(dst.name + ".recovering")
@@ -732,16 +746,12 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
         w.add_channel_raw(info.topic, info.msg_type, info.schema_encoding, info.schema_data,
                           info.message_encoding, info.metadata)
         declared.add(cid)
-        counts.setdefault(cid, 0)
+        seqs.setdefault(cid, [])
         return True
 
     def put(m: Message) -> None:
-        nonlocal t0, t1, n
-        w.write(defs.infos[m.channel_id].topic, m.data, m.log_time, m.publish_time)
-        counts[m.channel_id] += 1
-        n += 1
-        t0 = m.log_time if t0 < 0 else min(t0, m.log_time)
-        t1 = max(t1, m.log_time)
+        w.write(defs.infos[m.channel_id].topic, m.data, m.log_time, m.publish_time, m.sequence)
+        seqs[m.channel_id].append((m.sequence, m.log_time))
 
     try:
         for kind, rec in scan(src, res):
@@ -755,57 +765,103 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
         if summary is not None:
             for ch in summary.channels.values():
                 defs.add("channel", ch)
-        for cid in list(pending):
+        notes += _rebuild_schemas(defs)
+        for cid in sorted(pending):
             if declare(cid):
                 for m in pending.pop(cid):
                     put(m)
     finally:
         w.close()
-    return _report(res, defs, summary, counts, pending, n, t0, t1)
+    rep = _report(res, defs, summary, seqs, pending)
+    rep.notes = notes + rep.notes
+    return rep
 
 
-def _report(res: ScanResult, defs: _Definitions, summary: Summary | None, counts: dict[int, int],
-            pending: dict[int, list[Message]], n: int, t0: int, t1: int) -> RecoveryReport:
+def _rebuild_schemas(defs: _Definitions) -> list[str]:
+    """Give channels whose schema record is lost the installed definition their type hash names."""
+    from .schemas import DefinitionNotFoundError, full_definition, type_for_hash
+
+    notes = []
+    for cid, info in list(defs.infos.items()):
+        if info.msg_type or info.message_encoding != MessageEncoding.CDR:
+            continue
+        name = type_for_hash(info.type_hash)
+        if name is None:
+            continue
+        try:
+            data = full_definition(name).encode("utf-8")
+        except (DefinitionNotFoundError, OSError, ValueError):
+            continue
+        defs.infos[cid] = ChannelInfo(cid, info.topic, name, info.message_encoding, "ros2msg", data,
+                                      info.metadata)
+        notes.append(f"{info.topic}: schema record lost; rebuilt from the installed {name} "
+                     "(matched by topic_type_hash)")
+    return notes
+
+
+def _report(res: ScanResult, defs: _Definitions, summary: Summary | None,
+            seqs: dict[int, list[tuple[int, int]]], pending: dict[int, list[Message]]) -> RecoveryReport:
     def name(cid: int) -> str:
         info = defs.infos.get(cid)
         return info.topic if info is not None else f"<channel {cid}, record lost>"
 
-    rep = RecoveryReport(n, res.chunks, len(res.bad_chunks), res.truncated_at, res.complete,
-                         {name(c): k for c, k in counts.items()}, max(t0, 0), t1, tail=res.tail,
-                         damage=list(res.damage))
+    kept = {c: len(v) for c, v in seqs.items()}
+    times = [t for v in seqs.values() for _, t in v]
+    rep = RecoveryReport(sum(kept.values()), res.chunks, len(res.bad_chunks), res.truncated_at, res.complete,
+                         {name(c): k for c, k in kept.items()}, min(times, default=0), max(times, default=0),
+                         tail=res.tail, damage=list(res.damage))
     lost: dict[int, int] = {}
     for cid, msgs in pending.items():
-        lost[cid] = lost.get(cid, 0) + len(msgs)
+        lost[cid] = len(msgs)
         rep.lost_ranges_ns.append((min(m.log_time for m in msgs), max(m.log_time for m in msgs)))
-        rep.notes.append(f"channel {cid}: its channel/schema record is damaged and has no other copy; "
-                         f"{len(msgs)} intact messages cannot be given a topic/type")
+        rep.notes.append(f"channel {cid} ({name(cid)}): its channel/schema record is damaged and has no "
+                         f"other copy; {len(msgs)} intact messages cannot be given a topic and type")
+    # gaps in a topic's sequence numbers (our recorder and rosbag2 number each topic from 1)
+    gaps: dict[int, int] = {}
+    gap_ranges: list[tuple[int, int]] = []  # between the kept neighbours of a gap
+    for cid, v in seqs.items():
+        s = sorted(v)
+        if not s or s[0][0] == 0 or len({q for q, _ in s}) != len(s):
+            continue  # not numbered from 1 (another writer): no gap information
+        missing = s[0][0] - 1
+        if missing:  # before the first kept message: from where the file's data starts, if known
+            gap_ranges.append((min([b.start_ns for b in res.bad_chunks] + [s[0][1]]), s[0][1]))
+        for (q0, t0), (q1, t1) in itertools.pairwise(s):
+            if q1 > q0 + 1:
+                missing += q1 - q0 - 1
+                gap_ranges.append((t0, t1))
+        if missing:
+            gaps[cid] = missing
     stats = res.statistics or (summary.statistics if summary is not None else None)
     if stats is not None and stats.channel_message_counts:  # exact per-topic loss from the summary
         for cid, expect in stats.channel_message_counts.items():
-            missing = expect - counts.get(cid, 0) - len(pending.get(cid, []))
+            missing = expect - kept.get(cid, 0) - len(pending.get(cid, []))
             if missing > 0:
                 lost[cid] = lost.get(cid, 0) + missing
-    else:  # from the message indexes that follow each corrupt chunk
+    else:  # message indexes of corrupt chunks, then sequence gaps for what they do not cover
+        from_index: dict[int, int] = {}
         for bad in res.bad_chunks:
             for mi in bad.indexes:
-                lost[mi.channel_id] = lost.get(mi.channel_id, 0) + len(mi.records)
-        if any(not b.indexes for b in res.bad_chunks) or any(
-                d.reason.startswith(("unreadable", "record length")) for d in res.damage):
-            rep.lost_unknown = True
+                from_index[mi.channel_id] = from_index.get(mi.channel_id, 0) + len(mi.records)
+        for cid in set(from_index) | set(gaps):
+            lost[cid] = lost.get(cid, 0) + max(from_index.get(cid, 0), gaps.get(cid, 0))
+        # sequence gaps cannot see messages after a topic's last kept one: unreadable bytes without a
+        # summary may have held more than the gaps show
+        rep.lost_unknown = (any(d.reason.startswith("unreadable") for d in res.damage)
+                            or any(not b.indexes for b in res.bad_chunks))
     for bad in res.bad_chunks:
         rep.lost_ranges_ns.append((bad.start_ns, bad.end_ns))
     chunk_indexes = res.chunk_indexes or (summary.chunk_indexes if summary is not None else [])
     for ci in chunk_indexes:  # chunks the summary knows that the walk did not read intact
-        if ci.chunk_start_offset not in res.good_chunk_offsets and not any(
-                b.offset == ci.chunk_start_offset for b in res.bad_chunks):
+        if ci.chunk_start_offset not in res.good_chunk_offsets:
             rep.lost_ranges_ns.append((ci.message_start_time, ci.message_end_time))
+    known = list(rep.lost_ranges_ns)  # chunk headers/indexes: the exact span; gaps only where none
+    rep.lost_ranges_ns += [g for g in gap_ranges if not any(a <= g[1] and g[0] <= b for a, b in known)]
     rep.lost_ranges_ns = _merge(rep.lost_ranges_ns)
     rep.lost_by_topic = {name(c): k for c, k in sorted(lost.items()) if k > 0}
-    if stats is not None and not lost:
-        rep.lost_unknown = False
     if res.damage and not rep.lost_by_topic and not rep.lost_unknown:
-        rep.notes.append("every message the summary lists was recovered; damaged records were "
-                         "replaced by their copies")
+        rep.notes.append("no message is missing (summary counts / sequence numbers); the damaged "
+                         "records were skipped or replaced by their copies")
     return rep
 
 
@@ -820,4 +876,4 @@ def _merge(ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
 
 
 __all__ = ["BadChunk", "ChannelInfo", "Damage", "RawMessage", "RecoveryReport", "ScanResult", "channels",
-           "read_messages", "read_raw", "recover", "scan"]
+           "is_complete", "read_messages", "read_raw", "recover", "scan"]

@@ -141,3 +141,28 @@ def type_name_of(msg: object) -> str:
     cls = msg if isinstance(msg, type) else type(msg)
     module = cls.__module__.split(".")  # e.g. std_msgs.msg._float64
     return f"{module[0]}/{module[1]}/{cls.__name__}"
+
+
+@functools.cache
+def _hash_index() -> dict[str, str]:
+    """Every installed type description's ``RIHS01_...`` hash -> ``pkg/msg/Name``."""
+    out: dict[str, str] = {}
+    for prefix in share_prefixes():
+        for f in sorted((prefix / "share").glob("*/msg/*.json")):
+            try:
+                desc = json.loads(f.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue
+            for entry in desc.get("type_hashes", []) if isinstance(desc, dict) else []:
+                if isinstance(entry, dict) and entry.get("hash_string") and entry.get("type_name"):
+                    out.setdefault(str(entry["hash_string"]), str(entry["type_name"]))
+    return out
+
+
+def type_for_hash(type_hash_string: str) -> str | None:
+    """The installed message type whose REP-2011 hash is ``type_hash_string``, or None.
+
+    Used by recovery to rebuild a schema record that was damaged, from the channel's
+    ``topic_type_hash`` metadata.
+    """
+    return _hash_index().get(type_hash_string) if type_hash_string else None

@@ -305,8 +305,11 @@ class McapRecorder:
                 cid, topic, schema_name, cls, _FAST_ENCODERS.get(schema_name, serialize_message))
         self._wake.set()
 
-    def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+    def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None,
+              sequence: int | None = None) -> None:
         """Append one message (rclpy message instance, or its CDR ``bytes``). Thread-safe, no I/O.
+
+        ``sequence`` (u32) defaults to the topic's counter (1, 2, ...); ``recover`` passes the original.
 
         Raises KeyError for an undeclared topic, TypeError for a message of the wrong type and
         ValueError for a negative time; never raises for I/O problems (see ``error`` and
@@ -337,10 +340,11 @@ class McapRecorder:
             off = len(c.buf)
             try:
                 c.buf += MESSAGE_HEAD.pack(_OP_MESSAGE, MESSAGE_FIXED + len(data), ch.id,
-                                           (ch.seq + 1) & 0xFFFFFFFF, log_time_ns, pub) + data
+                                           (ch.seq + 1) & 0xFFFFFFFF if sequence is None else sequence,
+                                           log_time_ns, pub) + data
             except struct.error as exc:
                 raise ValueError(f"times must be integers in [0, 2**64) ns, got {log_time_ns!r}, {pub!r}"
-                                 ) from exc
+                                 f" (sequence {sequence!r})") from exc
             idx.append(log_time_ns)
             idx.append(off)
             ch.seq += 1
