@@ -142,3 +142,14 @@ def test_cli_monte_carlo_contract_and_same_seed_same_file(tmp_path):
         assert float(r["ss_p10"]) <= float(r["ss_mean"]) <= float(r["ss_p90"]) or p in (0.0, 1.0)
     png = (tmp_path / "m0" / "stability_map.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_failed_runs_are_excluded_and_counted_never_numbers():
+    from drillsim_ros.sweep.montecarlo import aggregate
+
+    ss = np.array([[0.2, 0.7, np.nan, 0.9], [np.nan] * 4, [0.1, 0.2, 0.3, 0.4]])
+    a = aggregate(ss)
+    assert a["n_valid"].tolist() == [3, 0, 4]
+    assert a["p_stick_slip"][0] == pytest.approx(2 / 3) and a["p_stick_slip"][2] == 0.0
+    assert a["ss_mean"][0] == pytest.approx(0.6) and a["ss_p90"][2] == pytest.approx(0.37)
+    assert all(np.isnan(a[k][1]) for k in ("p_stick_slip", "p_lo", "p_hi", "ss_mean", "ss_p10", "ss_p90"))

@@ -187,7 +187,11 @@ def aggregate(ss: np.ndarray) -> dict[str, np.ndarray]:
         p = np.where(n > 0, k / np.maximum(n, 1), np.nan)
     mean = np.full(ss.shape[0], np.nan)
     p10, p90 = mean.copy(), mean.copy()
-    for i in np.nonzero(n)[0]:
+    full = n == ss.shape[1]  # rows without a failed run: vectorised
+    if full.any():
+        mean[full] = ss[full].mean(axis=1)
+        p10[full], p90[full] = np.quantile(ss[full], [0.1, 0.9], axis=1)
+    for i in np.nonzero((n > 0) & ~full)[0]:
         v = ss[i, valid[i]]
         mean[i] = v.mean()
         p10[i], p90[i] = np.quantile(v, [0.1, 0.9])
