@@ -837,3 +837,24 @@ def _write_json_mcap(path: Path) -> None:
         for i in range(10):
             w.add_message(cid, log_time=i, publish_time=i, data=json.dumps({"data": i}).encode())
         w.finish()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_unexpected_writer_thread_failure_is_reported(tmp_path: Path):
+    """Not an I/O error (here: the compressor raises): still visible at once, never silent."""
+    p = tmp_path / "bug.mcap"
+    rec = McapRecorder(p, flush_interval_s=0.05)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+
+    def broken(_: bytes) -> bytes:
+        raise RuntimeError("compressor bug")
+
+    rec._compress = broken
+    for i in range(5):
+        rec.write("/a", Float64(data=float(i)), i)
+    assert wait_for(lambda: rec.error is not None, 2.0)
+    assert "compressor bug" in str(rec.error) and rec.messages_lost == 5
+    rec.write("/a", Float64(data=9.0), 9)
+    assert rec.messages_lost == 6
+    with pytest.raises(RecordingError):
+        rec.close()

@@ -59,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -134,8 +135,7 @@ def _library() -> str:
 def _compressor(kind: str) -> Callable[[bytes], bytes]:
     if kind == "":
         return bytes
-    if kind == "zstd":
-        import zstandard  # a dependency of mcap's reader as well
+    if kind == "zstd":  # zstandard: a dependency of mcap's reader as well
         return zstandard.ZstdCompressor(level=3).compress
     if kind == "lz4":
         import lz4.frame
@@ -442,13 +442,14 @@ class McapRecorder:
         self.close()
 
     # ------------------------------------------------------------------ writer thread
-    def _fail(self, exc: OSError, doing: str) -> None:
+    def _fail(self, exc: BaseException, doing: str) -> None:
         with self._lock:
             self._io_failed = self._reject = True
             first = self._error is None or not isinstance(self._error, RecordingWriteError)
             if first:
-                err = RecordingWriteError(f"recording {self.path} failed while {doing} {self.part_path}: "
-                                          f"{exc.strerror or exc}")
+                why = (exc.strerror if isinstance(exc, OSError) else None) or repr(exc)
+                err = RecordingWriteError(
+                    f"recording {self.path} failed while {doing} {self.part_path}: {why}")
                 err.__cause__ = exc
                 self._error = err
 
@@ -478,6 +479,13 @@ class McapRecorder:
             self._reject = self._closing or self._io_failed or self._pending > self._max_pending
 
     def _run(self) -> None:
+        try:
+            self._run_loop()
+        except BaseException as exc:  # a bug here must not stop the recording silently: report, re-raise
+            self._fail(exc, "running the writer thread for")
+            raise
+
+    def _run_loop(self) -> None:
         next_flush = time.monotonic() + self.flush_interval_s
         while True:
             self._wake.wait(max(0.0, next_flush - time.monotonic()))
@@ -504,8 +512,8 @@ class McapRecorder:
                             self._emit(item)
                     if flush_due:
                         self._sync()
-            except OSError as exc:  # disk full, file-size limit, I/O error: stop writing, keep running
-                self._fail(exc, "writing")
+            except (OSError, zstandard.ZstdError, MemoryError) as exc:  # disk full, size limit, I/O error
+                self._fail(exc, "writing")  # stop writing; the caller keeps running and sees ``error``
             finally:
                 for item in items:
                     if isinstance(item, threading.Event):
