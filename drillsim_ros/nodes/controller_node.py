@@ -1,0 +1,147 @@
+"""Thin rclpy node around a ROS-free torque-feedback controller (soft_torque, ztorque).
+
+Topics (relative names, the sim's contract): subscribes ``top_drive/torque`` [N m] and
+``top_drive/speed_reference`` [rad/s] (std_msgs/Float64, default QoS) and ``events``
+(std_msgs/String, transient local: a ``reset`` event resets the filter state); publishes one
+``top_drive/speed_setpoint`` [rad/s] (default QoS) per torque message, so it is a valid lock-step
+controller. ``enabled`` (bool, settable at runtime) false passes the reference through: the node
+keeps answering (lock-step) and its filter keeps running (bumpless switch-on). Until a reference
+message arrives, ``speed_reference_rad_s`` is the reference.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64, String
+
+from ..controllers.base import TorqueFeedbackController
+from .controller_params import COMMON_PARAMETERS, Param
+
+__all__ = ["ControllerNode", "spin"]
+
+
+Builder = Callable[[dict[str, Any]], tuple[TorqueFeedbackController, str]]
+
+
+class ControllerNode(Node):
+    """``build(values) -> (controller, summary)`` makes the controller from the parameter values
+    (raising ValueError with the reason); it is called again when a tuning parameter changes."""
+
+    def __init__(self, name: str, parameters: dict[str, Param], build: Builder) -> None:
+        super().__init__(name)
+        self._params = {**COMMON_PARAMETERS, **parameters}
+        self._build = build
+        for pname, p in self._params.items():
+            d = ParameterDescriptor(name=pname, description=p.description, read_only=p.read_only)
+            if p.lo is not None:
+                d.floating_point_range = [FloatingPointRange(from_value=float(p.lo), to_value=float(p.hi),
+                                                             step=0.0)]
+            self.declare_parameter(pname, p.default, d)
+        self.values = {n: self.get_parameter(n).value for n in self._params}
+        self.controller, summary = build(self.values)
+        self.controller.enabled = bool(self.values["enabled"])
+        self.reference_rad_s = float(self.values["speed_reference_rad_s"])
+        self._got_reference = False
+        self.answers = 0
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+
+        default = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        events = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub = self.create_publisher(Float64, "top_drive/speed_setpoint", default)
+        # reference subscribed first: when both are ready in one wait, the reference is taken first
+        self.create_subscription(Float64, "top_drive/speed_reference", self._on_reference, default)
+        self.create_subscription(Float64, "top_drive/torque", self._on_torque, default)
+        self.create_subscription(String, "events", self._on_event, events)
+        self._out = Float64()
+        self.get_logger().info(f"{summary}; {'enabled' if self.controller.enabled else 'disabled'}")
+
+    # -- parameters: validate (no side effects), then apply --------------------------------------
+    def _merged(self, params) -> dict[str, Any]:
+        return {**self.values, **{p.name: p.value for p in params}}
+
+    def _validate(self, params) -> SetParametersResult:
+        new = self._merged(params)
+        for p in params:
+            if isinstance(p.value, float) and not math.isfinite(p.value):
+                return SetParametersResult(successful=False, reason=f"{p.name} must be finite")
+        if any(p.name != "enabled" and p.name in self._params for p in params):
+            try:
+                self._build(new)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params) -> None:
+        self.values = self._merged(params)
+        names = {p.name for p in params}
+        if names - {"enabled", "speed_reference_rad_s"}:
+            self.controller, summary = self._build(self.values)  # filter state restarts
+            self.get_logger().info(f"retuned: {summary}")
+        if "speed_reference_rad_s" in names and not self._got_reference:
+            self.reference_rad_s = float(self.values["speed_reference_rad_s"])
+        self.controller.enabled = bool(self.values["enabled"])
+        if "enabled" in names:
+            self.get_logger().info("enabled" if self.controller.enabled
+                                   else "disabled: passing the reference through")
+
+    # -- topics ----------------------------------------------------------------------------------
+    def _on_reference(self, msg: Float64) -> None:
+        if math.isfinite(msg.data):
+            self.reference_rad_s = float(msg.data)
+            self._got_reference = True
+
+    def _on_torque(self, msg: Float64) -> None:
+        u = self.controller.update(msg.data, self.reference_rad_s)
+        self._out.data = u if math.isfinite(u) else self.reference_rad_s
+        self.pub.publish(self._out)  # always one answer per state (lock-step)
+        self.answers += 1
+
+    def _on_event(self, msg: String) -> None:
+        try:
+            ev = json.loads(msg.data)
+        except ValueError:
+            return
+        if isinstance(ev, dict) and ev.get("event") == "reset":
+            self.controller.reset()
+            self.get_logger().info("sim reset: controller state cleared")
+
+
+def spin(exe: str, argv: list[str], make: Callable[[], ControllerNode]) -> int:
+    """init -> node -> spin until SIGINT/SIGTERM -> clean up; 2 on a bad parameter."""
+    try:
+        rclpy.init(args=[exe, *argv])
+    except Exception as exc:
+        print(f"{exe}: bad ROS arguments: {exc}", flush=True)
+        return 2
+    node = None
+    try:
+        try:
+            node = make()
+        except Exception as exc:  # bad parameter value/type, unreadable string config
+            print(f"{exe}: {exc}", flush=True)
+            return 2
+        ex = SingleThreadedExecutor()  # (the EventsExecutor busy-waits when idle, ignores SIGTERM)
+        ex.add_node(node)
+        try:
+            ex.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()

@@ -1,0 +1,50 @@
+"""Parameter tables of the controller nodes (no rclpy here, so ``--help`` stays fast)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from ..controllers.base import MAX_SETPOINT_RAD_S
+
+__all__ = ["COMMON_PARAMETERS", "Param", "usage"]
+
+
+@dataclass(frozen=True)
+class Param:
+    """A node parameter: default (its type is the parameter's type), description with unit, range."""
+
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    read_only: bool = False
+
+
+COMMON_PARAMETERS: dict[str, Param] = {
+    "enabled": Param(True, "controller on (true) or reference passed through (false); runtime switch"),
+    "control_period_s": Param(0.01, "control period [s] = 1 / the sim's publish_rate_hz", 1e-4, 1.0,
+                              read_only=True),
+    "string_config": Param("", "drill-string YAML the defaults are tuned from; empty = the paper's",
+                           read_only=True),
+    "speed_reference_rad_s": Param(4.0 * math.pi, "speed reference until top_drive/speed_reference "
+                                   "arrives [rad/s] (120 RPM)", 0.0, 100.0),
+    "top_drive_time_constant_s": Param(-1.0, "top-drive speed-loop lag compensated [s]; -1 = the "
+                                       "string config's, 0 = none", -1.0, 10.0),
+    "max_correction_rad_s": Param(0.0, "largest |setpoint - reference| [rad/s]; 0 = unlimited", 0.0, 100.0),
+    "min_setpoint_rad_s": Param(0.0, "lowest speed setpoint sent [rad/s]", -100.0, 100.0),
+    "max_setpoint_rad_s": Param(MAX_SETPOINT_RAD_S, "highest speed setpoint sent [rad/s] (the sim's "
+                                "default limit, 300 RPM)", 0.0, 100.0),
+}
+
+
+
+def usage(head: str, own: dict[str, Param]) -> str:
+    """``head`` then every parameter (own first, then the common ones) with default, range, text."""
+    lines = [head]
+    for n, p in {**own, **COMMON_PARAMETERS}.items():
+        rng = f" [{p.lo:g}, {p.hi:g}]" if p.lo is not None else ""
+        lines.append(f"  {n:26s} default {p.default!r}{rng}{' (read-only)' if p.read_only else ''}\n"
+                     f"      {p.description}")
+    return "\n".join(lines)

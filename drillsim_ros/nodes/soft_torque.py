@@ -1,0 +1,74 @@
+"""``soft_torque``: the soft-torque reference controller as a node (node name ``soft_torque``).
+
+    python -m drillsim_ros soft_torque [--ros-args -p enabled:=false -p gain_rad_s_per_nm:=0.002]
+
+Thin adapter over :class:`drillsim_ros.controllers.SoftTorqueController` (nodes/controller_node.py
+has the topics). Defaults are tuned from the string config (the paper's string: f1 = 0.1316 Hz,
+k = 1/Z = 2.15e-3 rad/s per N m). See docs/controllers.md.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from .controller_params import Param, usage
+
+__all__ = ["OWN_PARAMETERS", "main"]
+
+NAME = "soft_torque"
+USAGE = """usage: python -m drillsim_ros soft_torque [--help] [--ros-args -p name:=value ...]
+
+Soft-torque stick-slip controller (Halsey, Kyllingstad & Kylling 1988; Javanmardi & Gaspard 1992):
+speed setpoint = reference - k * bandpass(surface torque), band-pass around the string's first
+torsional mode. Subscribes top_drive/torque, top_drive/speed_reference, events; publishes one
+top_drive/speed_setpoint per torque message (a valid lock-step controller).
+
+parameters (--ros-args -p name:=value; floats with a decimal point):
+"""
+
+
+OWN_PARAMETERS: dict[str, Param] = {
+    "center_frequency_hz": Param(0.0, "band-pass centre [Hz]; 0 = the string's first natural frequency",
+                                 0.0, 10.0),
+    "gain_rad_s_per_nm": Param(0.0, "feedback gain k [rad/s per N m]; 0 = 1 / Z of the drill pipe", 0.0, 1.0),
+    "bandwidth_ratio": Param(3.0, "band-pass -3 dB edges at centre / r and centre * r [-]", 1.01, 100.0),
+}
+
+
+def _build(v: dict[str, Any]):
+    from ..controllers import SoftTorqueController, SoftTorqueSettings
+
+    over: dict[str, float] = {}
+    if v["center_frequency_hz"] > 0:
+        over["center_frequency_hz"] = v["center_frequency_hz"]
+    if v["gain_rad_s_per_nm"] > 0:
+        over["gain_rad_s_per_nm"] = v["gain_rad_s_per_nm"]
+    if v["top_drive_time_constant_s"] >= 0:
+        over["top_drive_time_constant_s"] = v["top_drive_time_constant_s"]
+    if v["max_correction_rad_s"] > 0:
+        over["max_correction_rad_s"] = v["max_correction_rad_s"]
+    s = SoftTorqueSettings.for_string(v["string_config"] or None, bandwidth_ratio=v["bandwidth_ratio"],
+                                      min_setpoint_rad_s=v["min_setpoint_rad_s"],
+                                      max_setpoint_rad_s=v["max_setpoint_rad_s"], **over)
+    c = SoftTorqueController(s, v["control_period_s"])
+    return c, (f"soft torque: band-pass {s.center_frequency_hz:.4g} Hz (r {s.bandwidth_ratio:g}), gain "
+               f"{s.gain_rad_s_per_nm:.4g} rad/s per N m, lag compensation {s.top_drive_time_constant_s:g} s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    plain = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if "-h" in plain or "--help" in plain:
+        print(usage(USAGE, OWN_PARAMETERS))
+        return 0
+    if plain:
+        print(f"{NAME}: unexpected arguments {plain} (parameters go after --ros-args)", file=sys.stderr)
+        return 2
+    from .controller_node import ControllerNode, spin
+
+    return spin(NAME, argv, lambda: ControllerNode(NAME, OWN_PARAMETERS, _build))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
