@@ -2,15 +2,26 @@
 
 from pathlib import Path
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = "drillsim_ros"
 # one table of executables (drillsim_ros/__main__.py) drives console_scripts
 executables = ["sim", "replay", "sweep", "stability_map", "diagnose", "reproduce",
                "soft_torque", "ztorque", "evaluate", "analyze"]  # = EXECUTABLES
 
+# The stepping kernel (drillsim_ros/model/_kernel.c): compiled here, at install, never at first use.
+# -ffp-contract=off: no FMA contraction, so every ISA copy (AVX-512/AVX2/baseline) is bit-identical.
+kernel_ext = Extension(
+    "drillsim_ros.model._kernel",
+    sources=["drillsim_ros/model/_kernel.c"],
+    depends=["drillsim_ros/model/_kernel_body.h"],
+    extra_compile_args=["-O3", "-std=gnu99", "-ffp-contract=off", "-fno-math-errno", "-Wno-psabi"],
+    extra_link_args=["-pthread"],
+)
+
 setup(
     name=package_name,
+    ext_modules=[kernel_ext],
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
     data_files=[

@@ -9,4 +9,6 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 "$venv/bin/python" -m pip install -q --upgrade pip
 "$venv/bin/python" -m pip install -q ".[test]" colcon-common-extensions
+# the compiled kernel also in the working tree (tests import the package from here)
+"$venv/bin/python" setup.py -q build_ext --inplace
 echo "drillsim_ros installed in $venv"

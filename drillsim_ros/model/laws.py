@@ -16,8 +16,8 @@ sign(w) factor so the hysteresis loop is mirrored too. The paper has no data for
 simulated regimes the bit only dips to about -1e-4 rad/s while it sticks (tanh's steep ramp), so the
 choice does not affect results. This is tested in test/test_laws.py.
 
-All three laws are evaluated by the single compiled function ``kernel.law_torque`` from the packed
-vector :meth:`BitRockLaw.packed` - the same code the stepping kernel uses.
+All three laws are evaluated by the compiled kernel's law (``kernel.law_torque_array``) from the
+packed vector :meth:`BitRockLaw.packed` - the same code the stepping kernel uses.
 """
 
 from __future__ import annotations

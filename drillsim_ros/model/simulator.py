@@ -11,6 +11,7 @@ outputs must not be used (``ok`` tells which are good).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,13 @@ STATUS_TEXT = {
     kernel.STATUS_RUNAWAY: f"bit speed beyond {kernel.SPEED_LIMIT_RAD_S:g} rad/s (blow-up)",
     kernel.STATUS_NO_ROOT: "implicit bit-speed equation did not converge",
 }
+
+
+def _usable_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -57,12 +65,18 @@ class Simulator:
 
     Parameters: rom, law; ``dt`` [s] (default the paper's 5e-4); ``scheme`` ``'implicit'``
     (default, see kernel) or ``'paper'`` (Sec. 4 explicit Euler); ``top_drive`` speed-loop model;
-    ``n_points``; ``parallel`` uses all cores for large P.
+    ``n_points``; ``parallel``: split the points over threads inside the kernel (default: when
+    P >= 16; ``threads`` sets how many, default all usable cores). Calls release the GIL, so
+    several Simulators can also step concurrently from Python threads.
+
+    State arrays (stepped in place by the kernel; modify them in place, never rebind):
+    ``q``, ``v`` (P, m) modal coordinates/velocities, ``s`` (P, kernel.S_SIZE), ``status`` (P,)
+    int64, ``stats`` (P, kernel.ST_SIZE).
     """
 
     def __init__(self, rom: ReducedOrderModel, law: BitRockLaw, *, dt: float = DT_PAPER_S,
                  scheme: str = "implicit", top_drive: TopDriveConfig | None = None,
-                 n_points: int = 1, parallel: bool | None = None) -> None:
+                 n_points: int = 1, parallel: bool | None = None, threads: int | None = None) -> None:
         if scheme not in SCHEMES:
             raise ValueError(f"scheme must be one of {sorted(SCHEMES)}, got {scheme!r}")
         if not (np.isfinite(dt) and 0.0 < dt <= 0.01):
@@ -75,7 +89,9 @@ class Simulator:
         self.top_drive = top_drive or TopDriveConfig()
         self.n_points = int(n_points)
         self._parallel = (self.n_points >= 16) if parallel is None else bool(parallel)
-        self._kernel = kernel.advance_parallel if self._parallel else kernel.advance_serial
+        if threads is not None and int(threads) < 1:
+            raise ValueError("threads must be >= 1")
+        self.threads = (int(threads) if threads is not None else _usable_cores()) if self._parallel else 1
         self._rom_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (
             rom.stiffness, rom.damping, rom.phi_bit, rom.phi_top, rom.rigid_load))
         romc = np.zeros(kernel.ROM_SIZE)
@@ -83,21 +99,41 @@ class Simulator:
         romc[kernel.ROM_STATIC_T] = rom.surface_static_t
         romc[kernel.ROM_STATIC_W] = rom.surface_static_w
         self._romc = romc
-        self.set_law(law)
         m = rom.n_modes
-        self.q = np.zeros((self.n_points, m))
-        self.v = np.zeros((self.n_points, m))
-        self.s = np.zeros((self.n_points, kernel.S_SIZE))
-        self.s[:, kernel.S_ROCK_FACTOR] = 1.0
-        self.status = np.zeros(self.n_points, dtype=np.int64)
-        self.stats = np.zeros((self.n_points, kernel.ST_SIZE))
-        self._empty_rec = np.zeros((0, self.n_points, kernel.CH_SIZE))
+        self._q = np.zeros((self.n_points, m))
+        self._v = np.zeros((self.n_points, m))
+        self._s = np.zeros((self.n_points, kernel.S_SIZE))
+        self._s[:, kernel.S_ROCK_FACTOR] = 1.0
+        self._status = np.zeros(self.n_points, dtype=np.int64)
+        self._stats = np.zeros((self.n_points, kernel.ST_SIZE))
+        self._ctx = kernel.Context(*self._rom_arrays, romc, self.dt, self._q, self._v, self._s,
+                                   self._status, self._stats)
+        self.set_law(law)
         self.reset(0.0, 0.0)
+
+    # state arrays: properties, because the kernel context holds these very buffers
+    q = property(lambda self: self._q, doc="(P, m) modal coordinates [rad]")
+    v = property(lambda self: self._v, doc="(P, m) modal velocities [rad/s]")
+    s = property(lambda self: self._s, doc="(P, kernel.S_SIZE) per-point scalar state")
+    status = property(lambda self: self._status, doc="(P,) int64 kernel status (STATUS_TEXT)")
+    stats = property(lambda self: self._stats, doc="(P, kernel.ST_SIZE) running statistics")
+
+    def __getstate__(self) -> dict:
+        d = self.__dict__.copy()
+        del d["_ctx"]
+        return d
+
+    def __setstate__(self, d: dict) -> None:
+        self.__dict__.update(d)
+        self._ctx = kernel.Context(*self._rom_arrays, self._romc, self.dt, self._q, self._v, self._s,
+                                   self._status, self._stats)
+        self._ctx.set_law(self._law)
 
     # -- configuration -------------------------------------------------------------------------
     def set_law(self, law: BitRockLaw) -> None:
         self.law = law
         self._law = law.packed()
+        self._ctx.set_law(self._law)
 
     # -- state -----------------------------------------------------------------------------------
     def reset(self, omega_top_rad_s: float | np.ndarray, wob_n: float | np.ndarray,
@@ -155,15 +191,15 @@ class Simulator:
         steps = int(steps)
         if steps < 0:
             raise ValueError("steps must be >= 0")
+        td = self.top_drive
         if record_every > 0:
             rec = np.full((steps // record_every, self.n_points, kernel.CH_SIZE), np.nan)
-        else:
-            rec = self._empty_rec
-        td = self.top_drive
-        self._kernel(self.q, self.v, self.s, self.status, self.stats, *self._rom_arrays,
-                     self._romc, self._law, self.dt, steps, SCHEMES[self.scheme],
-                     td.time_constant_s, td.max_acceleration_rad_s2, rec, max(record_every, 1))
-        return Trace.from_buffer(rec) if record_every > 0 else None
+            self._ctx.advance(steps, SCHEMES[self.scheme], td.time_constant_s, td.max_acceleration_rad_s2,
+                              rec, int(record_every), self.threads)
+            return Trace.from_buffer(rec)
+        self._ctx.advance(steps, SCHEMES[self.scheme], td.time_constant_s, td.max_acceleration_rad_s2,
+                          None, 1, self.threads)
+        return None
 
     # -- outputs (shape (P,), SI) ---------------------------------------------------------------
     @property
