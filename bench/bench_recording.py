@@ -115,7 +115,8 @@ def main() -> None:
 
         print("log-time-ordered read of every message (best of 3):")
         t_lib = _time("mcap SeekingReader.iter_messages", lib)
-        _time("drillsim read_raw (_read_raw_chunked, on mcap records)", ours_now)
+        t_ours = _time("drillsim read_raw (_read_raw_chunked, on mcap records)", ours_now)
+        print(f"library / read_raw time: {t_lib / t_ours:.1f}x")
         try:
             old = _old_reader(a.old_commit, tmp)
         except (subprocess.CalledProcessError, FileNotFoundError, ImportError) as exc:
@@ -123,7 +124,7 @@ def main() -> None:
             return
         t_old = _time(f"pre-mcap _read_raw_chunked ({a.old_commit})",
                       lambda: sum(1 for _ in old._read_raw_chunked(path, None)))
-        print(f"pre-mcap hand-written / library time: {t_old / t_lib:.2f}")
+        print(f"pre-mcap hand-written / read_raw time: {t_old / t_ours:.2f}")
 
 
 if __name__ == "__main__":

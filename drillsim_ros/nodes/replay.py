@@ -32,6 +32,12 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # rclpy is imported only when playing (fast --help, --recover without ROS)
+    from rclpy.node import Node
+
+    from ..recording import RawMessage
 
 CLOCK_TOPIC = "/clock"
 
@@ -98,7 +104,7 @@ def _recover(src: str, dst: str) -> int:
 class Player:
     """Publishers for the recorded topics plus the pacing loop (rclpy node passed in)."""
 
-    def __init__(self, node, path: str, topics: list[str] | None, clock: bool) -> None:
+    def __init__(self, node: Node, path: str, topics: list[str] | None, clock: bool) -> None:
         from ..recording import RecordingError, ScanResult, channels, is_complete
         from ..recording.qos import qos_from_yaml
         from ..recording.schemas import message_class
@@ -163,7 +169,7 @@ class Player:
             time.sleep(0.02)
         return False
 
-    def _messages(self) -> Iterator:
+    def _messages(self) -> Iterator[RawMessage]:
         from ..recording import ScanResult, read_raw
         self.scan = ScanResult()
         return read_raw(self.path, list(self.publishers), result=self.scan)

@@ -579,9 +579,11 @@ def _read_raw_chunked(path: str | os.PathLike[str], summary: Summary, want: set[
     """Log-time-ordered read of a complete file via its chunk and message indexes.
 
     Chunks are opened lazily in order of their start time and merged (k-way) where they overlap.
-    Kept instead of ``SeekingReader.iter_messages(log_time_order=True)`` because it is 6x faster
-    (bench/bench_recording.py, 2 kHz sim-like recording: 1.9 vs 11.4 µs per message), which is
-    what replay at 2 kHz and the diagnosis of long records pay.
+    Kept instead of ``SeekingReader.iter_messages(log_time_order=True)`` because it is 4-6x faster
+    (bench/bench_recording.py, 2 kHz sim-like recording on the shared 2-core machine: 2.6 vs 10.9
+    µs per message at load 3.9, 4.0 vs 23.0 at load 9.6): the library pushes every message through
+    a Python heap of wrapper objects; this sorts each chunk's message index with numpy. Replay at
+    2 kHz and the diagnosis of long records pay that difference.
     """
     import heapq
 
