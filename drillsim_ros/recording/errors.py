@@ -2,7 +2,9 @@
 
 - ``RecordingError``: anything the recording package refuses or cannot do: a path it will not
   record to (``resolve_record_path``), a file that is not a readable ROS 2 MCAP recording, a
-  recording that failed. Subclasses RuntimeError (it was one before this module existed).
+  recording that failed. Subclasses ValueError, like the project's other input errors
+  (ConfigError, ScenarioError, DiagnosisInputError), so ``except ValueError`` at a CLI or node
+  boundary turns it into a message.
 - ``RecordingWriteError``: a recording whose data could not be written (disk full, file-size
   limit, I/O error). Also an ``OSError``, so callers that catch I/O errors keep working; the
   original exception is its ``__cause__``.
@@ -11,7 +13,7 @@
 from __future__ import annotations
 
 
-class RecordingError(RuntimeError):
+class RecordingError(ValueError):
     """The recording package refused a path or file, or a recording failed (message says why)."""
 
 
