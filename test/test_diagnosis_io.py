@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from drillsim_ros.diagnosis.cli import main
-from drillsim_ros.diagnosis.cycles import segment
 from drillsim_ros.diagnosis.io import DiagnosisInputError, Record, load_csv
+from drillsim_ros.diagnosis.segment import segment
 
 HEADER = "time_s,bit_speed_rad_s,bit_torque_nm,surface_speed_rad_s,wob_n\n"
 

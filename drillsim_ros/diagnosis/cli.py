@@ -11,11 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
+import tempfile
 from pathlib import Path
 
-from .fitting import CAUSES
-from .io import DiagnosisInputError
+CAUSES = ("shape", "hysteresis", "sensor_lag", "rock_variability")  # = fitting.CAUSES (kept light for --help)
 
 
 def _positive(s: str) -> float:
@@ -26,6 +27,74 @@ def _positive(s: str) -> float:
     if not (math.isfinite(x) and x > 0):
         raise argparse.ArgumentTypeError(f"must be finite and > 0, got {s}")
     return x
+
+
+def _alpha(s: str) -> float:
+    x = _number(s)
+    if not 0.0 < x < 0.5:
+        raise argparse.ArgumentTypeError(f"must be in (0, 0.5), got {s}")
+    return x
+
+
+def _number(s: str) -> float:
+    try:
+        x = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"must be finite, got {s}")
+    return x
+
+
+def _nonneg(s: str) -> float:
+    x = _number(s)
+    if x < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {s}")
+    return x
+
+
+def _cycles(s: str) -> int:
+    try:
+        k = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
+    if k < 8:
+        raise argparse.ArgumentTypeError(f"must be >= 8 (the held-out test needs 8 cycles), got {s}")
+    return k
+
+
+def check_output_file(path: str) -> str | None:
+    """None when ``path`` can be written (tried: created and removed if new), else the reason."""
+    p = Path(path)
+    if p.is_dir():
+        return f"{p} is a directory"
+    existed = p.exists()
+    try:
+        with p.open("a"):
+            pass
+    except OSError as exc:
+        return f"cannot write {p}: {exc.strerror or exc}"
+    if not existed:
+        try:
+            p.unlink()
+        except OSError:
+            pass
+    return None
+
+
+def check_output_dir(path: str) -> str | None:
+    """None when ``path`` is (or can be made) a writable directory (tried), else the reason."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        return f"{p} exists and is not a directory"
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".diagnose-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        return f"cannot write into {p}: {exc.strerror or exc}"
+    return None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,17 +126,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-simulation", action="store_true", help="skip the simulation level")
     ap.add_argument(
-        "--alpha", type=_positive, default=0.01, help="significance level of the held-out test (0.01)"
+        "--alpha", type=_alpha, default=0.01, help="significance level, in (0, 0.5) (0.01)"
     )
     ap.add_argument(
         "--min-gain-pct",
-        type=float,
+        type=_nonneg,
         default=0.5,
         help="minimum held-out RMSE gain for a cause to count [%%] (0.5)",
     )
     ap.add_argument(
         "--max-cycles",
-        type=int,
+        type=_cycles,
         default=40,
         help="at most this many cycles (evenly spread) enter model selection (40)",
     )
@@ -88,7 +157,7 @@ def _summary(res: dict) -> str:
             ps = ", ".join(
                 f"{k}={v:.3g}"
                 for k, v in f["params"].items()
-                if v is not None and k in ("b4", "b5", "beta1", "beta2", "tau_s", "b0_cv")
+                if v is not None and k in ("b4", "b5", "beta1", "beta2", "tau_s", "delay_s", "b0_cv")
             )
             lines.append(
                 f"  cause {f['cause']}: {ps}; held-out RMSE {f['heldout_rmse_before_nm']:.4g} -> "
@@ -103,9 +172,11 @@ def _summary(res: dict) -> str:
     if sim:
         for k in ("measured", "baseline", "extended"):
             f = sim[k].get("stick_slip_hz")
+            ss = sim[k].get("ss")
+            sc = sim[k].get("score")
             lines.append(
                 f"  {k:9s} stick-slip {(f'{f:.4f} Hz') if f else 'none'}, "
-                f"SS {sim[k].get('ss', float('nan')):.3f}"
+                f"SS {ss if ss is None else f'{ss:.3f}'}" + ("" if sc is None else f", score {sc:.3g}")
             )
     else:
         lines.append(f"simulation skipped: {res.get('simulation_skipped')}")
@@ -120,54 +191,95 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     causes = tuple(c.strip() for c in args.causes.split(",") if c.strip())
     bad = [c for c in causes if c not in CAUSES]
-    if bad or not causes:
+    if bad or not causes or len(set(causes)) != len(causes):
         print(
-            "diagnose: error: unknown cause(s) "
-            f"{', '.join(bad) or '(none given)'}; choose from {', '.join(CAUSES)}",
+            ("diagnose: error: unknown cause(s) " + (", ".join(bad) or "(none given)") if bad or not causes
+             else "diagnose: error: repeated cause(s) in --causes")
+            + f"; choose from {', '.join(CAUSES)}",
             file=sys.stderr,
         )
-        return 2
-    if args.max_cycles < 8:
-        print("diagnose: error: --max-cycles must be >= 8", file=sys.stderr)
         return 2
     if args.string_config and not Path(args.string_config).is_file():
         print(f"diagnose: error: string config {args.string_config} does not exist", file=sys.stderr)
         return 2
-    from .core import DiagnoseOptions, diagnose
-    from .io import load_record
+    # outputs are checked before the computation (nothing is lost after minutes of work)
+    if args.json and args.json != "-" and (why := check_output_file(args.json)):
+        print(f"diagnose: error: --json: {why}", file=sys.stderr)
+        return 2
+    if args.report and (why := check_output_dir(args.report)):
+        print(f"diagnose: error: --report: {why}", file=sys.stderr)
+        return 2
+    import numpy as np
+
+    from .pipeline import DiagnoseOptions, diagnose
+    from .record import DiagnosisInputError
 
     try:
-        rec = load_record(args.input)
-        dg = diagnose(
-            rec,
-            DiagnoseOptions(
-                surface_speed_rad_s=args.surface_speed_rad_s,
-                wob_n=args.wob_n,
-                string_config=args.string_config,
-                simulate=not args.no_simulation,
-                alpha=args.alpha,
-                min_gain_pct=args.min_gain_pct,
-                max_cycles=args.max_cycles,
-                candidates=causes,
-            ),
-        )
+        with np.errstate(all="ignore"):
+            from .io import load_record
+
+            rec = load_record(args.input)
+            dg = diagnose(
+                rec,
+                DiagnoseOptions(
+                    surface_speed_rad_s=args.surface_speed_rad_s,
+                    wob_n=args.wob_n,
+                    string_config=args.string_config,
+                    simulate=not args.no_simulation,
+                    alpha=args.alpha,
+                    min_gain_pct=args.min_gain_pct,
+                    max_cycles=args.max_cycles,
+                    candidates=causes,
+                    rig_config_out=(str(Path(args.report) / "identified_rig.yaml") if args.report else None),
+                ),
+            )
+            res = dg.result
+            if args.report:
+                from .report import write_report
+
+                write_report(dg, Path(args.report))
+                res["report"] = str(Path(args.report) / "report.md")
     except DiagnosisInputError as exc:
         print(f"diagnose: error: {exc}", file=sys.stderr)
         return 2
-    res = dg.result
-    if args.report:
-        from .report import write_report
-
-        write_report(dg, Path(args.report))
-        res["report"] = str(Path(args.report) / "report.md")
-    text = json.dumps(res, indent=2, default=lambda o: None)
+    except OSError as exc:
+        print(f"diagnose: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        print(f"diagnose: internal error ({type(exc).__name__}: {exc}); the record could not be analysed",
+              file=sys.stderr)
+        return 1
+    text = json.dumps(clean_json(res), indent=2, allow_nan=False)
     if args.json == "-":
         print(text)
     else:
         if args.json:
-            Path(args.json).write_text(text + "\n")
+            try:
+                Path(args.json).write_text(text + "\n")
+            except OSError as exc:
+                print(f"diagnose: error: --json: cannot write {args.json}: {exc.strerror}", file=sys.stderr)
+                return 2
         print(_summary(res))
     return 0
+
+
+def clean_json(o):
+    """Strict-JSON copy: numpy values to Python, NaN/inf to None, tuples/sets to lists."""
+    import numpy as np
+
+    if isinstance(o, dict):
+        return {str(k): clean_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple, set, frozenset)):
+        return [clean_json(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return [clean_json(v) for v in o.tolist()]
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if o is None or isinstance(o, (str, int, bool)):
+        return o
+    return str(o)
 
 
 if __name__ == "__main__":

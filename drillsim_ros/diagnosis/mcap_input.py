@@ -1,12 +1,15 @@
-"""MCAP input (kept apart: it needs helper B's reader, drillsim_ros.recording, and rclpy's message types).
+"""Stage 1 of the diagnosis, read (MCAP): a ``sim`` / rosbag2 recording -> :class:`Record`.
 
 Topics read (names as the ``sim`` node publishes them):
   /bit/speed, /bit/torque         std_msgs/Float64 (required; time base = /bit/speed log times)
   /joint_states                   velocity of joint ``top_drive`` = surface speed (preferred)
   /top_drive/speed_setpoint       std_msgs/Float64, held between messages (if no /joint_states)
   /wob_setpoint                   std_msgs/Float64, held between messages
+  /diagnostics                    ``wob_setpoint_n`` of the sim node (WOB when no /wob_setpoint)
 Log time (ns, the sim clock) is the sample time. Other channels are resampled onto /bit/speed by
-the latest message at or before each sample.
+the latest message at or before each sample. A recording made by ``sim`` (its /diagnostics carry
+``publish_rate_hz``) holds instantaneous, unsmoothed samples of the simulator state: the record is
+marked so and no smoothing window is estimated for it.
 """
 
 from __future__ import annotations
@@ -15,9 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import DiagnosisInputError, Record
+from .record import DiagnosisInputError, Record
 
-TOPICS = ("/bit/speed", "/bit/torque", "/joint_states", "/top_drive/speed_setpoint", "/wob_setpoint")
+__all__ = ["TOPICS", "read_mcap_record"]
+
+TOPICS = ("/bit/speed", "/bit/torque", "/joint_states", "/top_drive/speed_setpoint", "/wob_setpoint",
+          "/diagnostics")
 
 
 def _held(t_ns: np.ndarray, src_t: list[int], src_v: list[float]) -> np.ndarray | None:
@@ -31,6 +37,14 @@ def _held(t_ns: np.ndarray, src_t: list[int], src_v: list[float]) -> np.ndarray 
     return sv[np.clip(i, 0, sv.size - 1)]
 
 
+def _diag_values(msg) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for st in getattr(msg, "status", []) or []:
+        for kv in getattr(st, "values", []) or []:
+            out[str(kv.key)] = str(kv.value)
+    return out
+
+
 def read_mcap_record(path: Path) -> Record:
     """Record from a sim / rosbag2 MCAP (see module docstring); raises DiagnosisInputError."""
     try:
@@ -40,6 +54,7 @@ def read_mcap_record(path: Path) -> Record:
             f"{path}: MCAP input needs drillsim_ros.recording and rclpy ({exc})"
         ) from None
     data: dict[str, tuple[list[int], list[float]]] = {t: ([], []) for t in TOPICS}
+    from_sim = False
     try:
         for topic, msg_type, t_ns, msg in read_messages(path, TOPICS):
             if topic == "/joint_states":
@@ -47,6 +62,16 @@ def read_mcap_record(path: Path) -> Record:
                 if "top_drive" in names and len(msg.velocity) > names.index("top_drive"):
                     data[topic][0].append(int(t_ns))
                     data[topic][1].append(float(msg.velocity[names.index("top_drive")]))
+            elif topic == "/diagnostics":
+                vals = _diag_values(msg)
+                if "publish_rate_hz" in vals:
+                    from_sim = True
+                try:
+                    wob = float(vals["wob_setpoint_n"])
+                except (KeyError, ValueError):
+                    continue
+                data[topic][0].append(int(t_ns))
+                data[topic][1].append(wob)
             elif msg_type.endswith("Float64"):
                 data[topic][0].append(int(t_ns))
                 data[topic][1].append(float(msg.data))
@@ -54,6 +79,12 @@ def read_mcap_record(path: Path) -> Record:
         raise DiagnosisInputError(f"{path}: not a readable MCAP recording: {exc}") from None
     except ImportError as exc:
         raise DiagnosisInputError(f"{path}: a recorded message type is not installed: {exc}") from None
+    except Exception as exc:
+        raise DiagnosisInputError(
+            f"{path}: cannot decode this MCAP as a ROS 2 (CDR) recording of the sim topics "
+            f"({type(exc).__name__}: {exc}); record with `python -m drillsim_ros sim -p record:=...` "
+            "or export the channels as CSV"
+        ) from None
     for req in ("/bit/speed", "/bit/torque"):
         if not data[req][0]:
             raise DiagnosisInputError(
@@ -73,6 +104,16 @@ def read_mcap_record(path: Path) -> Record:
         surf = _held(ts, *data["/top_drive/speed_setpoint"])
         if surf is not None:
             notes.append("surface speed from /top_drive/speed_setpoint (no /joint_states in the recording)")
+    else:
+        notes.append("surface speed from /joint_states (top_drive velocity)")
     wob = _held(ts, *data["/wob_setpoint"])
-    rec = Record((ts - ts[0]) * 1e-9, w, T, surf, wob, source=str(path), notes=notes)
-    return rec
+    if wob is None:
+        wob = _held(ts, *data["/diagnostics"])
+        if wob is not None:
+            notes.append("WOB from the sim node's /diagnostics (wob_setpoint_n; no /wob_setpoint message)")
+    else:
+        notes.append("WOB from /wob_setpoint")
+    if from_sim:
+        notes.append("recorded by the sim node: raw instantaneous samples, no smoothing window estimated")
+    return Record((ts - ts[0]) * 1e-9, w, T, surf, wob, source=str(path), notes=notes,
+                  smoothing_known=1 if from_sim else None)

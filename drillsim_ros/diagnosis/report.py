@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .core import Diagnosis
 from .fitting import predict
+from .pipeline import Diagnosis
 
 __all__ = ["write_report"]
 

@@ -1,36 +1,83 @@
-"""Simulation level: run the project's Simulator with the baseline and the extended law under the
-measured surface speed and WOB and compare stick-slip statistics with the measured record.
+"""Stage 5 of the diagnosis, simulate: calibrate and score the baseline and the extended model at the
+dynamics level, with the project's ``Simulator`` (the one stepping kernel) under the measured
+surface speed and WOB.
 
-The top drive follows the measured surface speed exactly (TopDriveConfig(time_constant_s=0,
-max_acceleration_rad_s2=1e6); setpoints per 0.1 s chunk). A sensor-lag finding changes the
-measurement model, not the physics: the extended law simulated here is the lag-free law.
-The string configuration must apply to the record: during stick the bit is held and the top
-drive winds the string up, so the measured stick-phase torque ramp must match k_static * Omega
-of the configured string (within a factor of 3; on
-synthetic records of the paper string the ratio is 1.0-2.7); otherwise the level is skipped with the reason.
+Each model = its bit/rock law (physics) + the measurement chain (chain.py) fitted with it: the
+simulated bit speed and torque pass the same block average, smoothing and (for a sensor-lag
+finding) torque lag/delay as the record, then the same metrics are computed on both:
+
+- ``stick_slip_hz``: stick onsets per second (model.analysis, Schmitt trigger 5 % / 50 % of Omega);
+- ``ss``: (median per-cycle max - median per-cycle min bit speed) / (2 Omega) (Sec. 4 SS, robust to
+  single noisy samples);
+- ``stick_fraction``: time fraction with bit speed below 5 % of Omega;
+- ``slip_peak_speed_ratio``: median per-cycle maximum bit speed / Omega;
+- ``breakaway_torque_nm``: median per-cycle torque peak around the breakaway;
+- ``period_cv``: coefficient of variation of the cycle periods (regular vs rock-driven cycles);
+- ``bit_speed_w1``: Wasserstein-1 distance of the bit-speed distribution from the measured one,
+  divided by the measured mean absolute deviation.
+
+Score (lower = closer) = sqrt(mean of e_k^2) over the metrics with
+e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, breakaway_torque_nm;
+(sf_sim - sf_meas) / max(sf_meas, 0.05) for the stick fraction; (cv_sim - cv_meas) / 0.05 for period_cv;
+bit_speed_w1 itself; a simulation without stick-slip counts e = 1 for every stick-slip metric.
+
+Calibration (the baseline and the extended law alike): the law's b0 and b2 (the scale and the
+fraction-term amplitude, which set the breakaway peak against the slip torque and hence the
+stick-slip) are scaled by factors on a grid, then a finer grid around the best, minimising the score
+on a calibration window; each b2 factor is one batched Simulator run whose points differ only in b0
+(``Simulator.set_rock_factor``). A rock-variability finding enters as the estimated b0(t) (rock factor
+over time). The top drive follows the measured surface speed (TopDriveConfig(time_constant_s=0,
+max_acceleration_rad_s2=1e6); setpoints per 0.1 s chunk), started from rest with a 5 s ramp and a
+warm-up (Eq. 11 laws are often bistable: started at full speed the bit may never stick).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from drillsim_ros.model import Simulator, build_rom
-from drillsim_ros.model.analysis import severity, stick_slip_frequency
+from drillsim_ros.model import Simulator
+from drillsim_ros.model.analysis import stick_onsets
 from drillsim_ros.model.config import StringConfig, TopDriveConfig
 from drillsim_ros.model.laws import BitRockLaw
+from drillsim_ros.model.rom import ReducedOrderModel
 
-from .cycles import STICK_FRACTION, Segmentation, _runs
-from .io import Record
+from .chain import MeasurementChain, block_average, centred_smooth, runs
+from .record import Record
+from .segment import STICK_FRACTION, Segmentation
 
-__all__ = ["SimulationSkipped", "applicability", "bit_speed_stats", "simulate_laws"]
+__all__ = [
+    "METRICS",
+    "SCORE_DEFINITION",
+    "SimTraces",
+    "SimulationSkipped",
+    "applicability",
+    "calibrate_and_score",
+    "dynamics_metrics",
+    "score",
+    "static_stiffness_nm_per_rad",
+]
 
 WARMUP_S = 30.0
 RAMP_S = 5.0
 CHUNK_S = 0.1
 DT_SIM_S = 5e-4
+CAL_WINDOW_S = 200.0
+S2_GRID = (0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)
+S0_GRID = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.18)
+METRICS = ("stick_slip_hz", "ss", "stick_fraction", "slip_peak_speed_ratio", "breakaway_torque_nm",
+           "period_cv", "bit_speed_w1")
+SCORE_DEFINITION = (
+    "sqrt(mean of e_k^2) over the metrics: e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, "
+    "breakaway_torque_nm; (sf - sf_meas)/max(sf_meas, 0.05) for stick_fraction; (cv - cv_meas)/0.05 for "
+    "period_cv; bit_speed_w1 = Wasserstein-1 distance of the bit-speed distributions / measured mean "
+    "absolute deviation; no simulated stick-slip: e = 1 for every stick-slip metric. Simulated channels "
+    "pass the record's measurement chain first. Lower = closer to the record."
+)
 
 
 class SimulationSkipped(Exception):  # noqa: N818 - a skip, not an error
@@ -50,15 +97,10 @@ def static_stiffness_nm_per_rad(cfg: StringConfig) -> float:
 
 
 def stick_ramp_nm_s(rec: Record, seg: Segmentation) -> float:
-    """Pooled slope of the measured torque while the bit is held [N m/s].
-
-    While the bit sticks (or creeps far below the surface speed) the top drive winds the string
-    up, so the torque rises at about k_static * Omega from its minimum after the stick onset to the
-    breakaway. Each stick phase contributes that rising part (one intercept each) to a pooled slope.
-    """
+    """Pooled slope of the measured torque while the bit is held [N m/s]."""
     stick = (rec.bit_speed_rad_s <= STICK_FRACTION * seg.omega_ref_rad_s) & (seg.cycle >= 0)
     sxy = sxx = 0.0
-    for s, e in zip(*_runs(stick)):
+    for s, e in zip(*runs(stick)):
         e2 = e - seg.guard
         if e2 - s < 5:
             continue
@@ -71,7 +113,11 @@ def stick_ramp_nm_s(rec: Record, seg: Segmentation) -> float:
 
 
 def applicability(rec: Record, seg: Segmentation, cfg: StringConfig) -> dict:
-    """Stick-phase ramp of the record vs the configured string; raises SimulationSkipped when off."""
+    """Stick-phase ramp of the record vs the configured string; raises SimulationSkipped when off.
+
+    During stick the bit is held and the top drive winds the string up, so the measured
+    stick-phase torque ramp must be k_static * Omega of the configured string within a factor of 3.
+    """
     k = static_stiffness_nm_per_rad(cfg)
     ramp = stick_ramp_nm_s(rec, seg)
     expected = k * seg.omega_ref_rad_s
@@ -87,67 +133,209 @@ def applicability(rec: Record, seg: Segmentation, cfg: StringConfig) -> dict:
             f"the string config does not apply to this record: during stick the measured torque rises "
             f"at {ramp:.4g} N m/s, the configured string (static stiffness {k:.4g} N m/rad at "
             f"{seg.omega_ref_rad_s:.3g} rad/s) would wind up at {expected:.4g} N m/s (ratio {ratio:.3g}, "
-            "needs 1/3-3); pass --string-config with this rig's string"
+            "needs 1/3-3)"
         )
     return info
 
 
-def bit_speed_stats(t: np.ndarray, w: np.ndarray, omega_ref: float) -> dict[str, float]:
-    """stick_slip_hz, ss (Sec. 4), and bit-speed mean/std/min/max [rad/s], stick fraction."""
-    f = stick_slip_frequency(t, w, omega_ref, STICK_FRACTION)
-    return {
-        "stick_slip_hz": None if not math.isfinite(f) else float(f),
-        "ss": float(severity(w, omega_ref)),
-        "bit_speed_mean_rad_s": float(np.mean(w)),
-        "bit_speed_std_rad_s": float(np.std(w)),
-        "bit_speed_min_rad_s": float(np.min(w)),
-        "bit_speed_max_rad_s": float(np.max(w)),
-        "stick_fraction": float(np.mean(w < STICK_FRACTION * omega_ref)),
-    }
+# ---------------------------------------------------------------------------------------- metrics
+def dynamics_metrics(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, guard: int = 3) -> dict:
+    """The METRICS of one (measured or simulated-and-measured) record; w, T shape (n,)."""
+    on = stick_onsets(w, omega_ref, STICK_FRACTION)
+    out: dict = {k: None for k in METRICS}
+    out["stick_fraction"] = float(np.mean(w < STICK_FRACTION * omega_ref))
+    out["cycles"] = int(max(on.size - 1, 0))
+    if on.size < 3:
+        out["ss"] = float((np.max(w) - np.min(w)) / (2 * omega_ref))
+        out["period_cv"] = None
+        return out
+    per = np.diff(on) * dt_s
+    out["stick_slip_hz"] = float((on.size - 1) / ((on[-1] - on[0]) * dt_s))
+    out["period_cv"] = float(np.std(per) / np.mean(per))
+    mx, mn, brk = [], [], []
+    for a, b in itertools.pairwise(on):
+        seg = w[a:b]
+        mx.append(float(np.max(seg)))
+        mn.append(float(np.min(seg)))
+        sl = np.nonzero(seg > STICK_FRACTION * omega_ref)[0]
+        s0 = a + (int(sl[0]) if sl.size else 0)
+        lo, hi = max(a, s0 - 4 * guard), min(b, s0 + 4 * guard)
+        brk.append(float(np.max(T[lo:hi])) if hi > lo else float(T[s0]))
+    out["ss"] = float((np.median(mx) - np.median(mn)) / (2 * omega_ref))
+    out["slip_peak_speed_ratio"] = float(np.median(mx) / omega_ref)
+    out["breakaway_torque_nm"] = float(np.median(brk))
+    q = np.quantile(w, [0.1, 0.5, 0.9]) / omega_ref
+    out["bit_speed_quantiles_ratio"] = [float(v) for v in q]
+    return out
 
 
-def simulate_laws(
-    rec: Record,
-    cfg: StringConfig,
-    laws: dict[str, BitRockLaw],
-    omega_rad_s: np.ndarray,
-    wob_n: np.ndarray,
-    omega_ref: float,
-) -> tuple[dict[str, dict], SimTraces]:
-    """Run each law under the measured inputs; returns stats per law and the simulated traces."""
-    rom = build_rom(cfg)
-    td = TopDriveConfig(time_constant_s=0.0, max_acceleration_rad_s2=1e6)
-    dt_rec = rec.dt_s
-    rec_every = max(1, round(dt_rec / DT_SIM_S))
-    per_chunk = max(1, round(CHUNK_S / (rec_every * DT_SIM_S)))  # samples per chunk
-    n = rec.n
-    n_chunks = math.ceil(n / per_chunk)
-    pad = n_chunks * per_chunk - n
-    om = np.concatenate([omega_rad_s, np.full(pad, omega_rad_s[-1])]).reshape(n_chunks, per_chunk).mean(1)
-    wb = np.concatenate([wob_n, np.full(pad, wob_n[-1])]).reshape(n_chunks, per_chunk).mean(1)
-    out: dict[str, dict] = {}
-    speeds: dict[str, np.ndarray] = {}
-    t_sim = None
-    for name, law in laws.items():
-        sim = Simulator(rom, law, dt=DT_SIM_S, top_drive=td)
-        # start-up from rest (the bit held, the string winding up), as a rig starts: a stick-slip limit
-        # cycle coexisting with steady rotation (Eq. 11 laws are often bistable) is then reached
-        sim.reset(0.0, wb[0])
-        ramp = round(RAMP_S / CHUNK_S)
-        for i in range(ramp):  # the drive follows the setpoints exactly: ramp them like a driller
-            sim.set_setpoints(omega_set_rad_s=om[0] * (i + 1) / ramp)
-            sim.advance(round(CHUNK_S / DT_SIM_S))
-        sim.advance(round((WARMUP_S - RAMP_S) / DT_SIM_S))
-        ws = np.empty(n_chunks * per_chunk)
-        for c in range(n_chunks):
-            sim.set_setpoints(omega_set_rad_s=om[c], wob_n=wb[c])
-            tr = sim.advance(per_chunk * rec_every, record_every=rec_every)
-            ws[c * per_chunk : (c + 1) * per_chunk] = tr.bit_speed_rad_s[:, 0]
-        if not sim.ok.all():
-            out[name] = {"error": "simulation failed numerically", "stick_slip_hz": None, "ss": None}
+def _w1(a: np.ndarray, b: np.ndarray) -> float:
+    qs = np.linspace(0.005, 0.995, 199)
+    return float(np.mean(np.abs(np.quantile(a, qs) - np.quantile(b, qs))))
+
+
+def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray) -> tuple[float, dict]:
+    """Score of ``sim`` against ``meas`` (SCORE_DEFINITION); returns (score, per-metric errors)."""
+    e: dict[str, float] = {}
+    no_ss = sim.get("stick_slip_hz") is None
+    for k in ("stick_slip_hz", "ss", "slip_peak_speed_ratio", "breakaway_torque_nm"):
+        m, s = meas.get(k), sim.get(k)
+        if m is None or not m:
             continue
-        ws = ws[:n]
-        t_sim = np.arange(n) * rec_every * DT_SIM_S  # = record time when dt_rec is a multiple of 0.5 ms
-        speeds[name] = ws
-        out[name] = bit_speed_stats(t_sim, ws, omega_ref)
-    return out, SimTraces(t_sim if t_sim is not None else rec.time_s - rec.time_s[0], speeds)
+        e[k] = 1.0 if (s is None or (no_ss and k != "ss")) else (s - m) / m
+    e["stick_fraction"] = (sim["stick_fraction"] - meas["stick_fraction"]) / max(meas["stick_fraction"], 0.05)
+    if meas.get("period_cv") is not None:
+        cv = sim.get("period_cv")
+        e["period_cv"] = 1.0 if cv is None else (cv - meas["period_cv"]) / 0.05
+    if w_sim is not None:
+        mad = float(np.mean(np.abs(w_meas - np.mean(w_meas))))
+        e["bit_speed_w1"] = _w1(w_sim, w_meas) / mad if mad > 0 else 0.0
+    v = np.asarray(list(e.values()), float)
+    return float(np.sqrt(np.mean(v * v))), {k: float(x) for k, x in e.items()}
+
+
+# ------------------------------------------------------------------------------------- simulation
+def _chunks(x: np.ndarray, per: int, n_chunks: int) -> np.ndarray:
+    pad = n_chunks * per - x.size
+    return np.concatenate([x, np.full(pad, x[-1])]).reshape(n_chunks, per).mean(1)
+
+
+def run_batch(
+    rom: ReducedOrderModel,
+    law: BitRockLaw,
+    omega: np.ndarray,
+    wob: np.ndarray,
+    dt_rec: float,
+    rock: np.ndarray,
+    b0_factors: np.ndarray,
+    top_drive: TopDriveConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Simulate P = b0_factors.size points (only b0 differs) under the record's inputs.
+
+    omega, wob, rock: (n,) at the record rate [rad/s, N, factor of b0 over time]. Returns the bit speed
+    and torque at the record rate, block-averaged over each record interval, shape (n, P), and ok (P,).
+    """
+    td = top_drive or TopDriveConfig(time_constant_s=0.0, max_acceleration_rad_s2=1e6)
+    P = int(b0_factors.size)
+    sub = max(1, round(dt_rec / DT_SIM_S))
+    dt_sim = dt_rec / sub
+    per = max(1, round(CHUNK_S / dt_rec))
+    n = omega.size
+    nch = math.ceil(n / per)
+    om, wb, rk = _chunks(omega, per, nch), _chunks(wob, per, nch), _chunks(rock, per, nch)
+    sim = Simulator(rom, law, dt=dt_sim, top_drive=td, n_points=P, parallel=False)
+    sim.set_rock_factor(b0_factors * rk[0])
+    sim.reset(0.0, wb[0])
+    ramp_chunks = max(1, round(RAMP_S / CHUNK_S))
+    steps_chunk = per * sub
+    for i in range(ramp_chunks):
+        sim.set_setpoints(omega_set_rad_s=om[0] * (i + 1) / ramp_chunks)
+        sim.advance(steps_chunk)
+    sim.advance(round((WARMUP_S - RAMP_S) / dt_sim))
+    ws = np.empty((nch * per, P))
+    Ts = np.empty((nch * per, P))
+    for c in range(nch):
+        sim.set_setpoints(omega_set_rad_s=om[c], wob_n=wb[c])
+        sim.set_rock_factor(b0_factors * rk[c])
+        tr = sim.advance(steps_chunk, record_every=1)
+        ws[c * per : (c + 1) * per] = block_average(tr.bit_speed_rad_s, sub)
+        Ts[c * per : (c + 1) * per] = block_average(tr.bit_torque_nm, sub)
+    return ws[:n], Ts[:n], sim.ok.copy()
+
+
+def _measure(w: np.ndarray, T: np.ndarray, chain: MeasurementChain, dt_rec: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The record's chain on simulated channels at the record rate (already block-averaged)."""
+    Tm = chain.torque_sensor(T, dt_rec, trapezoidal=True) if (chain.tau_s or chain.delay_s) else T
+    return centred_smooth(w, chain.window), centred_smooth(Tm, chain.window)
+
+
+def _scaled(law: BitRockLaw, s2: float) -> BitRockLaw:
+    return dataclasses.replace(law, b2=law.b2 * s2)
+
+
+@dataclass
+class ModelRun:
+    """Calibration and final metrics of one model (law + chain)."""
+
+    law: BitRockLaw
+    factors: dict[str, float]
+    metrics: dict
+    score: float
+    errors: dict
+    grid: list[dict]
+    w: np.ndarray | None
+    ok: bool = True
+
+
+def _grid_key(g: dict) -> tuple[float, float]:
+    """Lowest score; ties go to the factors closest to 1 (the fit level's values)."""
+    return (g["score"], abs(math.log(g["b2_factor"])) + abs(math.log(g["b0_factor"])))
+
+
+def calibrate_and_score(
+    rec: Record,
+    seg: Segmentation,
+    rom: ReducedOrderModel,
+    models: dict[str, tuple[BitRockLaw, MeasurementChain, np.ndarray | None]],
+    omega: np.ndarray,
+    wob: np.ndarray,
+    top_drive: TopDriveConfig | None = None,
+    cal_window_s: float = CAL_WINDOW_S,
+) -> tuple[dict, dict[str, ModelRun], SimTraces]:
+    """Calibrate each model (b0, b2 factors) on a window and score it on the whole record.
+
+    ``models``: name -> (law, measurement chain, rock factor over time (n,) or None). Returns the
+    measured metrics, the runs per model and the traces (record rate).
+    """
+    dt = rec.dt_s
+    oref = seg.omega_ref_rad_s
+    guard = seg.guard
+    n = rec.n
+    ncal = min(n, max(round(cal_window_s / dt), 1))
+    meas_full = dynamics_metrics(rec.bit_speed_rad_s, rec.bit_torque_nm, dt, oref, guard)
+    meas_full["bit_speed_w1"] = 0.0
+    meas_cal = dynamics_metrics(rec.bit_speed_rad_s[:ncal], rec.bit_torque_nm[:ncal], dt, oref, guard)
+    runs_: dict[str, ModelRun] = {}
+    traces: dict[str, np.ndarray] = {"measured": rec.bit_speed_rad_s}
+    for name, (law, chain, rock) in models.items():
+        rk = np.ones(n) if rock is None else rock
+        grid: list[dict] = []
+
+        def evaluate(s2: float, s0s: np.ndarray, _law=law, _chain=chain, _rk=rk, _grid=grid) -> None:
+            ws, Ts, ok = run_batch(rom, _scaled(_law, s2), omega[:ncal], wob[:ncal], dt, _rk[:ncal], s0s,
+                                   top_drive)
+            for j, s0 in enumerate(s0s):
+                if not ok[j]:
+                    _grid.append({"b2_factor": s2, "b0_factor": float(s0), "score": math.inf})
+                    continue
+                wm, Tm = _measure(ws[:, j], Ts[:, j], _chain, dt)
+                m = dynamics_metrics(wm, Tm, dt, oref, guard)
+                sc, _ = score(m, meas_cal, wm, rec.bit_speed_rad_s[:ncal])
+                _grid.append({"b2_factor": s2, "b0_factor": float(s0), "score": sc})
+
+        s0g = np.asarray(S0_GRID)
+        for s2 in S2_GRID:
+            evaluate(s2, s0g)
+        best = min(grid, key=_grid_key)
+        # finer grid around the best point
+        fs2 = [best["b2_factor"] * f for f in (0.94, 1.0, 1.06)]
+        fs0 = np.asarray([best["b0_factor"] * f for f in (0.975, 1.0, 1.025)])
+        for s2 in fs2:
+            evaluate(s2, fs0)
+        best = min(grid, key=_grid_key)
+        claw = dataclasses.replace(_scaled(law, best["b2_factor"]), b0=law.b0 * best["b0_factor"])
+        ws, Ts, ok = run_batch(rom, claw, omega, wob, dt, rk, np.ones(1), top_drive)
+        if not ok[0]:
+            runs_[name] = ModelRun(claw, {"b0_factor": best["b0_factor"], "b2_factor": best["b2_factor"]},
+                                   {"error": "simulation failed numerically"}, math.inf, {}, grid, None,
+                                   False)
+            continue
+        wm, Tm = _measure(ws[:, 0], Ts[:, 0], chain, dt)
+        m = dynamics_metrics(wm, Tm, dt, oref, guard)
+        sc, errs = score(m, meas_full, wm, rec.bit_speed_rad_s)
+        m["bit_speed_w1"] = errs.get("bit_speed_w1")
+        runs_[name] = ModelRun(claw, {"b0_factor": best["b0_factor"], "b2_factor": best["b2_factor"]}, m, sc,
+                               errs, grid, wm)
+        traces[name] = wm
+    return meas_full, runs_, SimTraces(rec.time_s - rec.time_s[0], traces)

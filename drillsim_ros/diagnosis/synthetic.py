@@ -28,9 +28,10 @@ from drillsim_ros.model import Simulator, build_rom, load_string_config, rpm_to_
 from drillsim_ros.model.analysis import stick_onsets
 from drillsim_ros.model.laws import BitRockLaw, FlexibleLaw, HystereticLaw, ReversibleLaw
 
-from .io import Record
+from .chain import block_average, centred_smooth
+from .record import Record
 
-__all__ = ["EFFECTS", "Synthetic", "block_average", "centred_smooth", "generate", "write_csv"]
+__all__ = ["EFFECTS", "Synthetic", "generate", "write_csv"]
 
 EFFECTS = ("none", "shape", "hysteresis", "shape+hysteresis", "sensor_lag", "rock_variability")
 CAUSES_OF = {
@@ -57,25 +58,6 @@ class Synthetic:
     surface_rpm: float = 0.0
     wob_n: float = 0.0
     window: int = 1
-
-
-def block_average(x: np.ndarray, k: int) -> np.ndarray:
-    """Means of consecutive blocks of k samples along axis 0 (trailing partial block dropped)."""
-    n = (x.shape[0] // k) * k
-    return x[:n].reshape(n // k, k, *x.shape[1:]).mean(axis=1)
-
-
-def centred_smooth(x: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving average over ``window`` samples (odd or even; shrinking at the ends)."""
-    if window <= 1:
-        return np.asarray(x, float).copy()
-    x = np.asarray(x, float)
-    c = np.concatenate(([0.0], np.cumsum(x)))
-    n = x.size
-    i = np.arange(n)
-    lo = np.clip(i - (window - 1) // 2, 0, n)
-    hi = np.clip(i + window // 2 + 1, 0, n)
-    return (c[hi] - c[lo]) / (hi - lo)
 
 
 def _draw_law(effect: str, rng: np.random.Generator) -> tuple[BitRockLaw, dict[str, float]]:

@@ -1,4 +1,4 @@
-"""Stick-slip cycle segmentation and the measurement-chain guard.
+"""Stage 2 of the diagnosis, segment: stick-slip cycles, slip samples and the measurement-chain guard.
 
 A cycle runs from one stick onset (``drillsim_ros.model.analysis.stick_onsets``) to the next.
 Inside it, *slip* samples are those with bit speed above ``stick_fraction * Omega``; the law is
@@ -17,10 +17,14 @@ from scipy.signal import savgol_filter
 
 from drillsim_ros.model.analysis import stick_onsets
 
-from .io import DiagnosisInputError, Record
+from .chain import estimate_smoothing_window, runs
+from .record import DiagnosisInputError, Record
 
-__all__ = ["MIN_CYCLES", "Segmentation", "estimate_smoothing_window", "segment"]
+__all__ = ["MIN_CYCLES", "STICK_FRACTION", "Segmentation", "check_signature", "segment"]
 
+MIN_STICK_SAMPLES = 2  # a stick phase must last longer than one sample (noise crosses in one)
+MIN_FOLD_R2 = {"bit speed": 0.5, "torque": 0.1}  # variance explained by the mean cycle (signature)
+MIN_STICK_SLIP_HZ = 0.01  # the slowest torsional mode of a ~10 km string is ~0.05 Hz
 MIN_CYCLES = 8  # one-sided paired signed-rank test on k cycles reaches p < 0.01 only for k >= 8
 STICK_FRACTION = 0.05
 REARM_FRACTION = 0.5
@@ -55,55 +59,6 @@ class Segmentation:
         return int(self.onsets.size - 1)
 
 
-def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and end (exclusive) indices of the True runs of ``mask``."""
-    m = np.concatenate(([False], mask, [False])).astype(np.int8)
-    d = np.diff(m)
-    return np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]
-
-
-def estimate_smoothing_window(
-    x: np.ndarray, mask: np.ndarray, rate_hz: float, max_window: int = 15
-) -> tuple[int, float]:
-    """Width W [samples] of a centred moving average applied to noisy data, from the noise spectrum.
-
-    A W-sample box has spectral nulls at multiples of rate/W: the power spectrum of the first
-    difference of the record (which suppresses the slow stick-slip signal) over the smooth parts
-    ``mask`` (transitions excluded) is matched, above 3 Hz, against
-    c |sin(pi f W / fs) / (W sin(pi f / fs))|^2 sin^2(pi f / fs) + floor for W = 1..max_window.
-    Returns (W, relative misfit improvement of W over W = 1, in [0, 1]).
-    """
-    from scipy.signal import welch
-
-    nper = 64
-    starts, ends = _runs(mask)
-    psd = np.zeros(nper // 2 + 1)
-    nseg = 0
-    for s, e in zip(starts, ends):
-        if e - s < nper + 1:
-            continue
-        f, pxx = welch(np.diff(x[s:e]), fs=rate_hz, nperseg=nper, detrend="linear")
-        psd += pxx * (e - s)
-        nseg += e - s
-    if nseg == 0:
-        return 1, 0.0
-    band = (f > min(3.0, 0.1 * rate_hz)) & (f < 0.49 * rate_hz)
-    if band.sum() < 5:
-        return 1, 0.0
-    lp = np.log(psd[band] + 1e-300)
-    ff = f[band] / rate_hz
-    errs = []
-    for W in range(1, max_window + 1):
-        h = np.sin(np.pi * ff * W) / (W * np.sin(np.pi * ff))
-        m = h * h * np.sin(np.pi * ff) ** 2
-        m = np.log(m + 1e-4 * m.max())
-        c = np.mean(lp - m)
-        errs.append(float(np.mean((lp - m - c) ** 2)))
-    errs_a = np.asarray(errs)
-    W = int(np.argmin(errs_a) + 1)
-    return W, float(1.0 - errs_a[W - 1] / max(errs_a[0], 1e-300))
-
-
 def acceleration(w: np.ndarray, dt: float) -> np.ndarray:
     """Bit acceleration [rad/s^2] by a quadratic Savitzky-Golay derivative over ~40 ms (>= 3 samples)."""
     n = max(3, round(0.04 / dt) | 1)
@@ -134,23 +89,33 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
             "held-out cycle scoring. Use a longer record or one with stick-slip."
         )
     n = rec.n
+    f_ss = k / max(rec.time_s[on[-1]] - rec.time_s[on[0]], 1e-300)
+    if f_ss < MIN_STICK_SLIP_HZ:
+        raise DiagnosisInputError(
+            f"{rec.source}: stick-slip at {f_ss:.3g} Hz is slower than any drill string's torsional mode "
+            f"(>= {MIN_STICK_SLIP_HZ:g} Hz); is time_s in seconds?"
+        )
     cycle = np.full(n, -1, dtype=np.int64)
     for c in range(k):
         cycle[on[c] : on[c + 1]] = c
     slip = (w > STICK_FRACTION * omega_ref_rad_s) & (cycle >= 0)
     stick = (w <= STICK_FRACTION * omega_ref_rad_s) & (cycle >= 0)
+    check_signature(rec, on, slip, stick, cycle)
     # smoothing window from the noise in the smooth parts of the record (transitions excluded)
     smooth_parts = np.zeros(n, dtype=bool)
     for m in (slip, stick):
-        s0, e0 = _runs(m)
+        s0, e0 = runs(m)
         for s, e in zip(s0, e0):
             smooth_parts[s + 15 : e - 15] = True
-    wt, rt = estimate_smoothing_window(rec.bit_torque_nm, smooth_parts, rec.rate_hz)
-    ws, rs = estimate_smoothing_window(w, smooth_parts, rec.rate_hz)
-    window, evidence = (wt, rt) if rt >= rs else (ws, rs)
+    if rec.smoothing_known is not None:
+        window, evidence = int(rec.smoothing_known), 1.0
+    else:
+        wt, rt = estimate_smoothing_window(rec.bit_torque_nm, smooth_parts, rec.rate_hz)
+        ws, rs = estimate_smoothing_window(w, smooth_parts, rec.rate_hz)
+        window, evidence = (wt, rt) if rt >= rs else (ws, rs)
     guard = window + 2
     fit = slip.copy()
-    starts, ends = _runs(slip)
+    starts, ends = runs(slip)
     for s, e in zip(starts, ends):
         fit[s : min(e, s + guard)] = False
         fit[max(s, e - guard) : e] = False
@@ -173,3 +138,58 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
     return Segmentation(
         on, cycle, slip, fit, float(omega_ref_rad_s), int(window), float(evidence), int(guard), accel, sigma_a
     )
+
+
+def fold_r2(x: np.ndarray, on: np.ndarray, slip: np.ndarray, n_stick_bins: int = 6,
+            n_slip_bins: int = 14) -> float:
+    """Fraction of the variance of ``x`` over the complete cycles explained by the mean cycle.
+
+    Each cycle is split at its first slip sample; the stick and the slip part are each mapped onto
+    [0, 1) and binned, so cycles of different length and stick fraction line up. White noise gives
+    ~ (bins / samples per cycle); a stick-slip channel gives most of its variance.
+    """
+    xs, bins = [], []
+    for c in range(on.size - 1):
+        lo, hi = int(on[c]), int(on[c + 1])
+        sl = np.nonzero(slip[lo:hi])[0]
+        s0 = lo + (int(sl[0]) if sl.size else hi - lo)
+        for a, b, nb, off in ((lo, s0, n_stick_bins, 0), (s0, hi, n_slip_bins, n_stick_bins)):
+            if b > a:
+                ph = (np.arange(b - a) + 0.5) / (b - a)
+                bins.append(off + np.minimum((ph * nb).astype(int), nb - 1))
+                xs.append(x[a:b])
+    if not xs:
+        return 0.0
+    xv, bv = np.concatenate(xs), np.concatenate(bins)
+    nb = n_stick_bins + n_slip_bins
+    cnt = np.bincount(bv, minlength=nb)
+    mean = np.bincount(bv, xv, minlength=nb) / np.maximum(cnt, 1)
+    ss_tot = float(np.sum((xv - xv.mean()) ** 2))
+    ss_res = float(np.sum((xv - mean[bv]) ** 2))
+    return 1.0 - ss_res / ss_tot if ss_tot > 0 else 0.0
+
+
+def check_signature(rec: Record, on: np.ndarray, slip: np.ndarray, stick: np.ndarray,
+                    cycle: np.ndarray) -> None:
+    """Refuse a record without a stick-slip signature in both channels (raises DiagnosisInputError).
+
+    Checks: stick phases last more than one sample (median >= MIN_STICK_SAMPLES), and the mean cycle
+    explains at least MIN_FOLD_R2 of the variance of the bit speed and of the torque. Random noise
+    crossing the stick threshold gives one-sample "sticks" and a mean cycle that explains nothing.
+    """
+    s0, e0 = runs(stick)
+    med = float(np.median(e0 - s0)) if s0.size else 0.0
+    if med < MIN_STICK_SAMPLES:
+        raise DiagnosisInputError(
+            f"{rec.source}: no stick-slip signature: the {s0.size} 'stick phases' last a median "
+            f"{med:.3g} sample(s) (needs >= {MIN_STICK_SAMPLES}); the bit speed crosses the stick threshold "
+            "like noise, not like a bit that sticks. A rate that resolves the stick phases is needed."
+        )
+    for name, x in (("bit speed", rec.bit_speed_rad_s), ("torque", rec.bit_torque_nm)):
+        r2 = fold_r2(x, on, slip)
+        if r2 < MIN_FOLD_R2[name]:
+            raise DiagnosisInputError(
+                f"{rec.source}: no stick-slip signature in the {name} channel: the mean stick-slip cycle "
+                f"explains {100 * r2:.1f} % of its variance (needs >= {100 * MIN_FOLD_R2[name]:g} %); "
+                "the record looks like noise or the channels are not from the same run"
+            )

@@ -1,0 +1,436 @@
+"""``diagnose``: the stages in order - record (checked) -> segment -> fit -> select -> simulate -> result.
+
+The JSON contract (issues 5 and 10) is built here; see docs/diagnosis.md for the method.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drillsim_ros.model import build_rom, load_string_config
+from drillsim_ros.model.config import ConfigError
+from drillsim_ros.model.laws import WOB_REF_N
+
+from .chain import MeasurementChain
+from .fitting import CAUSES, Data, Fit, b0_segments, law_of, predict, prepare
+from .record import DiagnosisInputError, Record
+from .segment import MIN_CYCLES, Segmentation, segment
+from .selection import ALPHA, N_FOLDS, Selection, is_marginal, select_causes
+
+__all__ = ["DiagnoseOptions", "Diagnosis", "diagnose"]
+
+
+@dataclass
+class DiagnoseOptions:
+    """Options of one diagnosis run (SI units)."""
+
+    surface_speed_rad_s: float | None = None
+    wob_n: float | None = None
+    string_config: str | Path | None = None
+    simulate: bool = True
+    alpha: float = ALPHA
+    min_gain_pct: float = 0.5
+    max_cycles: int | None = 40
+    max_rate_hz: float = 250.0
+    min_cycles: int = MIN_CYCLES
+    candidates: tuple[str, ...] = CAUSES
+    rig_config_out: str | Path | None = None  # where an identified rig's YAML is written
+
+
+@dataclass
+class Diagnosis:
+    """Everything a report needs: the JSON dict plus the fitted objects."""
+
+    result: dict
+    record: Record
+    seg: Segmentation
+    data: Data
+    selection: Selection
+    sim_traces: object | None = None
+    notes: list[str] = field(default_factory=list)
+    b0_t: dict | None = None  # b0(t) of the final model when rock variability is found
+
+
+def _f(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def law_params(fit: Fit, d: Data | None = None) -> dict[str, float]:
+    """Law parameters in the paper's units (speed RPM, acceleration rad/s^2; b0 [N m] at 245 kN),
+    plus b0 at the record's own mean WOB (``b0_nm_at_mean_wob``) when the WOB is known."""
+    p = {"b0": float(fit.b0)}
+    p.update({k: float(v) for k, v in fit.params.items() if k in ("b1", "b2", "b3")})
+    if "shape" in fit.spec.causes:
+        p.update(b4=fit.params["b4"], b5=fit.params["b5"])
+    if "hysteresis" in fit.spec.causes:
+        p.update(beta1=fit.params["beta1"], beta2=fit.params["beta2"])
+    if d is not None and d.wob_known:
+        wob = float(np.mean(d.wob))
+        p["mean_wob_n"] = wob
+        p["b0_nm_at_mean_wob"] = float(fit.b0 * wob / WOB_REF_N)
+    return p
+
+
+def loop_width_nm(d: Data, resid: np.ndarray) -> float:
+    """Mean (accelerating - decelerating) residual at equal speed (10 speed bins) [N m]."""
+    m = d.fit
+    q = np.quantile(d.w[m], np.linspace(0, 1, 11))
+    diffs, wts = [], []
+    for lo, hi in itertools.pairwise(q):
+        b = m & (d.w >= lo) & (d.w <= hi)
+        up, dn = b & (d.a > 0), b & (d.a < 0)
+        if up.sum() >= 5 and dn.sum() >= 5:
+            diffs.append(resid[up].mean() - resid[dn].mean())
+            wts.append(b.sum())
+    return float(np.average(diffs, weights=wts)) if diffs else 0.0
+
+
+def unexplained_structure(d: Data, resid: np.ndarray, n_bins: int = 10) -> list[dict]:
+    """Speed bins (per acceleration branch) where the final model's mean residual is clearly non-zero.
+
+    A bin counts when |mean| > 3 standard errors (residuals correlated over ~W samples and within a
+    cycle: the SE uses per-cycle means) and > 2 % of the torque range.
+    """
+    m = d.fit
+    q = np.quantile(d.w[m], np.linspace(0, 1, n_bins + 1))
+    span = float(np.quantile(d.T[m], 0.99) - np.quantile(d.T[m], 0.01))
+    out = []
+    for branch, sel in (("accelerating", d.a > 0), ("decelerating", d.a < 0)):
+        for lo, hi in itertools.pairwise(q):
+            b = m & sel & (d.w >= lo) & (d.w <= hi)
+            if b.sum() < 20:
+                continue
+            cm = np.bincount(d.cycle[b], resid[b], minlength=d.n_cycles)
+            cn = np.bincount(d.cycle[b], minlength=d.n_cycles)
+            ok = cn > 0
+            if ok.sum() < 4:
+                continue
+            means = cm[ok] / cn[ok]
+            mu = float(np.mean(means))
+            se = float(np.std(means, ddof=1) / math.sqrt(ok.sum()))
+            if abs(mu) > 3 * se and abs(mu) > 0.02 * span:
+                out.append({"branch": branch, "speed_lo_rad_s": float(lo), "speed_hi_rad_s": float(hi),
+                            "mean_residual_nm": mu, "se_nm": se})
+    return out
+
+
+def _cause_params(cause: str, fit: Fit, d: Data) -> dict[str, float]:
+    if cause == "shape":
+        return {"b4": fit.params["b4"], "b5": fit.params["b5"]}
+    if cause == "hysteresis":
+        return {"beta1": fit.params["beta1"], "beta2": fit.params["beta2"]}
+    if cause == "sensor_lag":
+        return {"tau_s": fit.params["tau_s"], "delay_s": fit.params["delay_s"]}
+    v = b0_segments(fit, d)
+    return {k: v[k] for k in ("b0_cv", "b0_cv_raw", "b0_mean", "b0_min", "b0_max", "segments")}
+
+
+def _evidence(cause: str, sel: Selection, d: Data, base_resid: np.ndarray) -> str:
+    fin = sel.final
+    f = fin.fit
+    if cause == "shape":
+        return (
+            f"Eq. 11's fixed exponents (1, 2) misfit the speed dependence of the slip-phase torque; "
+            f"Eq. 12 exponents b4 = {f.params['b4']:.3g}, b5 = {f.params['b5']:.3g} fit held-out cycles "
+            "better"
+        )
+    if cause == "hysteresis":
+        loop = loop_width_nm(d, base_resid)
+        return (
+            f"at equal bit speed the torque is {abs(loop):.3g} N m {'higher' if loop > 0 else 'lower'} "
+            f"while the bit accelerates than while it decelerates (baseline residuals), saturating in the "
+            f"acceleration and scaling with the fraction term as Eq. 13 (beta1 = {f.params['beta1']:.3g})"
+        )
+    if cause == "sensor_lag":
+        tau, dl = f.params["tau_s"], f.params["delay_s"]
+        form = (f"a first-order lag tau = {tau:.3g} s" if tau > 0 else f"a pure delay of {dl:.3g} s")
+        return (
+            f"the torque channel trails the speed channel by {form}: passing the law's torque through it "
+            "reproduces the loop from the measured speed history (a measurement finding: the physics law "
+            f"stays {f.spec.law_name}); limits: {d.lag_limit_reason}"
+        )
+    v = b0_segments(f, d)
+    return (
+        f"the rock strength b0 changes over time (coefficient of variation {v['b0_cv']:.3g} of b0(t) after "
+        f"removing estimation noise; range {v['b0_min']:.4g}-{v['b0_max']:.4g} N m at 245 kN over "
+        f"{v['segments']} segments): b0 from the neighbouring segments in time predicts a held-out "
+        "segment better than one b0 for the record"
+    )
+
+
+def _constant_or_column(rec: Record, col: str, value: float | None) -> tuple[np.ndarray | None, str]:
+    x = getattr(rec, col)
+    if x is not None:
+        return x, "measured"
+    if value is not None:
+        return np.full(rec.n, float(value)), "given"
+    return None, "unknown"
+
+
+def _bounds_note(label: str, fit: Fit) -> str | None:
+    if not fit.at_bounds:
+        return None
+    return f"{label}: parameter(s) at a fit bound: {', '.join(fit.at_bounds)} (a limit, not an estimate)"
+
+
+def diagnose(rec: Record, opts: DiagnoseOptions | None = None) -> Diagnosis:
+    """Run the whole diagnosis of ``rec``; raises DiagnosisInputError on unusable input."""
+    opts = opts or DiagnoseOptions()
+    notes: list[str] = list(rec.notes)
+    rec_in = rec
+    rate_in, n_in, dur_in = rec.rate_hz, rec.n, rec.duration_s
+    if rate_in > opts.max_rate_hz:
+        rec = rec.block_averaged(int(rate_in // (opts.max_rate_hz * 0.8)))
+        notes.append(
+            f"record block-averaged from {rate_in:.4g} Hz to {rec.rate_hz:.4g} Hz before the analysis "
+            "(stick-slip content is below 20 Hz; the smoothing estimate sees the averaging)"
+        )
+    omega_in, omega_src = _constant_or_column(rec, "surface_speed_rad_s", opts.surface_speed_rad_s)
+    wob_in, wob_src = _constant_or_column(rec, "wob_n", opts.wob_n)
+    seg = segment(rec, float(np.mean(omega_in)) if omega_in is not None else None, opts.min_cycles)
+    d, used = prepare(rec, seg, opts.max_cycles, opts.wob_n)
+    if used.size < seg.n_cycles:
+        notes.append(
+            f"model selection used {used.size} of {seg.n_cycles} cycles, evenly spread "
+            "(cycles are exchangeable; the held-out test already has ample power)"
+        )
+    if wob_src == "unknown":
+        notes.append(
+            "WOB unknown: the law is fitted at the reference 245 kN (b0 is the record's torque scale)"
+        )
+    sel = select_causes(d, opts.candidates, opts.alpha, opts.min_gain_pct)
+    base = sel.baseline
+    base_resid = d.T - predict(base.fit, d)
+    ffit = sel.final.fit
+    fin_resid = d.T - predict(ffit, d)
+    findings = []
+    for cm in sel.chain:
+        drop = sel.drop_one.get(cm.cause)
+        stat = cm.statistic(sel.alpha_eff)
+        if drop is not None:
+            stat["drop_one_p_value"] = drop.p_value
+            stat["drop_one_gain_pct"] = drop.gain_pct
+            stat["marginal"] = bool(is_marginal(drop.p_value, sel.alpha_eff))
+        findings.append(
+            {
+                "cause": cm.cause,
+                "evidence": _evidence(cm.cause, sel, d, base_resid),
+                "statistic": stat,
+                "params": {k: _f(v) if isinstance(v, float) else v
+                           for k, v in _cause_params(cm.cause, ffit, d).items()},
+                "heldout_rmse_before_nm": cm.before.heldout_rmse_nm,
+                "heldout_rmse_after_nm": cm.after.heldout_rmse_nm,
+                "gain_pct": cm.gain_pct,
+            }
+        )
+    fparams = law_params(ffit, d)
+    b0_t = None
+    if "sensor_lag" in ffit.spec.causes:
+        fparams["tau_s"] = ffit.params["tau_s"]
+        fparams["delay_s"] = ffit.params["delay_s"]
+    if "rock_variability" in ffit.spec.causes:
+        b0_t = b0_segments(ffit, d)
+        fparams["b0_cv"] = _f(b0_t["b0_cv"])
+    final_law = ffit.spec.law_name
+    if "sensor_lag" in ffit.spec.causes:
+        final_law += (" + first-order torque-sensor lag" if ffit.params["tau_s"] > 0
+                      else " + torque-channel delay")
+    if "rock_variability" in ffit.spec.causes:
+        final_law += " + b0(t)"
+    for lab, f in (("baseline", base.fit), ("final", ffit)):
+        s = _bounds_note(lab, f)
+        if s:
+            notes.append(s)
+    notes += [f"MARGINAL decision: {m}" for m in sel.marginal]
+    unexplained = unexplained_structure(d, fin_resid)
+    result: dict = {
+        "input": {
+            "samples": n_in,
+            "duration_s": dur_in,
+            "rate_hz": rate_in,
+            "analysis_rate_hz": rec.rate_hz,
+            "cycles": seg.n_cycles,
+            "cycles_used": int(used.size),
+            "source": rec.source,
+            "fit_samples": int(d.fit.sum()),
+            "smoothing_window_samples": seg.window,
+            "transition_guard_samples": seg.guard,
+            "accel_noise_rad_s2": seg.accel_noise_rad_s2,
+            "omega_ref_rad_s": seg.omega_ref_rad_s,
+            "median_cycle_period_s": d.period_s,
+            "lag_limit_s": d.tau_max_s,
+            "delay_limit_s": d.delay_max_s,
+            "surface_speed": omega_src,
+            "wob": wob_src,
+            "mean_wob_n": float(np.mean(wob_in)) if wob_in is not None else None,
+        },
+        "baseline": {
+            "law": "eq11",
+            "params": law_params(base.fit, d),
+            "rmse_nm": base.fit.rmse_nm,
+            "heldout_rmse_nm": base.heldout_rmse_nm,
+            "at_bounds": list(base.fit.at_bounds),
+        },
+        "causes": [f["cause"] for f in findings],
+        "findings": findings,
+        "rejected": sel.rejected,
+        "final": {
+            "law": final_law,
+            "params": fparams,
+            "heldout_rmse_nm": sel.final.heldout_rmse_nm,
+            "rmse_nm": ffit.rmse_nm,
+            "at_bounds": list(ffit.at_bounds),
+        },
+        "criterion": (
+            f"cycle-blocked {N_FOLDS}-fold cross-validation over all {len(sel.subsets)} subsets of the "
+            f"candidate causes; a subset is justified when dropping any of its causes raises the per-cycle "
+            f"held-out MSE (one-sided Wilcoxon signed-rank, p < {sel.alpha:g}/{len(opts.candidates)}) and "
+            "the "
+            f"pooled held-out RMSE by >= {sel.min_gain_pct:g} %, admissible when no parameter sits on a "
+            "plausibility bound; selected = the admissible justified subset with the lowest held-out RMSE"
+        ),
+        "subsets": sel.subsets,
+        "marginal": sel.marginal,
+        "unexplained": unexplained,
+        "notes": notes,
+        "simulation": None,
+    }
+    if not result["causes"]:
+        result["summary"] = "the baseline (Eq. 11) explains this record: no candidate cause is supported"
+    traces = None
+    if not opts.simulate:
+        result["simulation_skipped"] = "simulation disabled (--no-simulation)"
+    elif omega_in is None or wob_in is None:
+        missing = [
+            n
+            for n, x in (
+                ("surface speed (--surface-speed-rad-s or column surface_speed_rad_s)", omega_in),
+                ("WOB (--wob-n or column wob_n)", wob_in),
+            )
+            if x is None
+        ]
+        result["simulation_skipped"] = "needs " + " and ".join(missing)
+    else:
+        try:
+            result["simulation"], traces = _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in,
+                                                             b0_t)
+        except _Skip as exc:
+            result["simulation_skipped"] = str(exc)
+    return Diagnosis(result, rec, seg, d, sel, traces, notes, b0_t)
+
+
+class _Skip(Exception):  # noqa: N818
+    pass
+
+
+def _rig(rec_in: Record, seg: Segmentation, opts: DiagnoseOptions, why: str):
+    """Identify a lumped rig from the record (rig_id.py); returns (rom, top_drive, rig dict)."""
+    try:
+        from . import rig_id
+    except ImportError:
+        raise _Skip(f"{why}; no rig identification available (diagnosis/rig_id.py missing)") from None
+    w_ref = rec_in.surface_speed_rad_s
+    if w_ref is None or rec_in.wob_n is None:
+        raise _Skip(f"{why}; rig identification needs the measured surface speed and WOB")
+    try:
+        ident = rig_id.identify_rig(rec_in.time_s, rec_in.surface_speed_rad_s, rec_in.bit_speed_rad_s,
+                                    rec_in.bit_torque_nm, rec_in.wob_n)
+    except Exception as exc:
+        raise _Skip(f"{why}; rig identification failed: {type(exc).__name__}: {exc}") from None
+    if not getattr(ident, "ok", False):
+        raise _Skip(f"{why}; no lumped rig model explains the record: {getattr(ident, 'reason', '')}")
+    path = None
+    if opts.rig_config_out:
+        path = str(opts.rig_config_out)
+        try:
+            ident.to_yaml(path)
+        except OSError as exc:
+            path = None
+            raise _Skip(f"cannot write the identified rig config: {exc}") from None
+    rom = build_rom(ident.config)
+    rig = {"source": "identified", "params": dict(ident.params), "fit": dict(getattr(ident, "fit", {}) or {}),
+           "n_dof": int(getattr(ident, "n_dof", 0)), "config": path,
+           "why": why + "; a lumped torsional rig was identified from the record"}
+    return rom, ident.config.top_drive if hasattr(ident.config, "top_drive") else None, rig
+
+
+def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t):
+    from .simulate import (
+        METRICS,
+        SCORE_DEFINITION,
+        SimulationSkipped,
+        applicability,
+        calibrate_and_score,
+        static_stiffness_nm_per_rad,
+    )
+
+    try:
+        cfg = load_string_config(opts.string_config)
+    except ConfigError as exc:
+        raise DiagnosisInputError(f"string config: {exc}") from None
+    top_drive = None
+    try:
+        app = applicability(rec, seg, cfg)
+        rom = build_rom(cfg)
+        rig = {"source": "string_config",
+               "params": {"static_stiffness_nm_rad": static_stiffness_nm_per_rad(cfg),
+                          "natural_frequencies_hz": [float(x) for x in rom.natural_frequencies_hz[:3]],
+                          "rom_modes": int(rom.n_modes), "length_m": float(cfg.length_m),
+                          "string_check": app},
+               "config": str(opts.string_config) if opts.string_config else None}
+    except SimulationSkipped as exc:
+        rom, top_drive, rig = _rig(rec_in, seg, opts, str(exc))
+    base, fin = sel.baseline.fit, sel.final.fit
+    chain_base = MeasurementChain(window=seg.window)
+    chain_fin = MeasurementChain(delay_s=fin.params.get("delay_s", 0.0), tau_s=fin.params.get("tau_s", 0.0),
+                                 window=seg.window) if "sensor_lag" in fin.spec.causes else chain_base
+    rock = None
+    if b0_t is not None and np.isfinite(b0_t["b0"]).sum() >= 2:
+        ok = np.isfinite(b0_t["b0"])
+        rock = np.interp(rec.time_s, b0_t["time_s"][ok], b0_t["b0"][ok]) / fin.b0
+        rock = np.clip(rock, 0.2, 5.0)
+    models = {
+        "baseline": (law_of(base.spec, base.params, base.b0), chain_base, None),
+        "extended": (law_of(fin.spec, fin.params, fin.b0), chain_fin, rock),
+    }
+    meas, runs, traces = calibrate_and_score(rec, seg, rom, models, omega_in, wob_in, top_drive)
+
+    def block(name: str) -> dict:
+        r = runs[name]
+        out = {k: r.metrics.get(k) for k in METRICS}
+        out.update(score=r.score, errors=r.errors, calibration=r.factors,
+                   law=r.law.name, params={k: float(v) for k, v in r.law.params().items()},
+                   cycles=r.metrics.get("cycles"),
+                   bit_speed_quantiles_ratio=r.metrics.get("bit_speed_quantiles_ratio"))
+        if "error" in r.metrics:
+            out["error"] = r.metrics["error"]
+        return out
+
+    sb, se = runs["baseline"].score, runs["extended"].score
+    phys = bool({"shape", "hysteresis", "rock_variability"} & set(fin.spec.causes))
+    note = ""
+    if "sensor_lag" in fin.spec.causes and not phys:
+        note = ("measurement finding: the extended physics law stays the baseline's form (Eq. 11); the "
+                "simulated torque passes the fitted torque-channel lag/delay")
+    sim = {
+        "score_definition": SCORE_DEFINITION,
+        "metrics": list(METRICS),
+        "measured": {**{k: meas.get(k) for k in METRICS}, "cycles": meas.get("cycles"),
+                     "bit_speed_quantiles_ratio": meas.get("bit_speed_quantiles_ratio")},
+        "baseline": block("baseline"),
+        "extended": block("extended"),
+        "rig": rig,
+        "score_reduction": (sb - se) if math.isfinite(sb) and math.isfinite(se) else None,
+        "score_reduction_pct": (100.0 * (sb - se) / sb) if math.isfinite(sb) and sb > 0 and math.isfinite(se)
+        else None,
+        "calibration": ("b0 and b2 scaled by factors on a grid (7 x 7, then 3 x 3 finer) minimising the "
+                        "score on the first 200 s; metrics and score then on the whole record; the baseline "
+                        "the same way"),
+        "note": note,
+    }
+    return sim, traces

@@ -1,0 +1,282 @@
+"""Stage 4 of the diagnosis, select: which causes the record supports, on held-out stick-slip cycles.
+
+Criterion (stated, generator-independent): cycle-blocked K-fold cross-validation (K = 5
+contiguous blocks of whole stick-slip cycles; every cycle is held out exactly once, scored with a
+fit that never saw it). Every subset of the candidate causes is fitted and scored (16 with the four
+causes; ``sensor_lag`` in two forms, first-order lag and pure delay, the better one on held-out
+data represents the subset). A subset is *justified* when every cause in it pays its way in the
+presence of the others: dropping it raises the per-cycle held-out MSE consistently (one-sided
+Wilcoxon signed-rank test on the per-cycle differences, p < alpha / m with m the number of
+candidates, alpha = 0.01) and the pooled held-out RMSE by at least ``min_gain_pct`` (a practical-
+relevance margin, default 0.5 %). A subset is *admissible* when no parameter sits on a
+plausibility bound (fitting.py: lag/delay short against the cycle and consistent with the
+sharpest torque change; Eq. 12 exponents and beta1 inside their ranges). The selected model is
+the admissible, justified subset with the lowest held-out RMSE; the empty set (the baseline) is
+always a candidate. No greedy path: look-alikes (a sensor lag vs hysteresis vs shape) are compared
+as whole models. A p-value within a factor 2 of its threshold is reported as marginal.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import wilcoxon
+
+from .fitting import CAUSES, LAG_KINDS, Data, Fit, ModelSpec, fit_model, heldout_errors
+
+__all__ = ["ALPHA", "Evaluation", "Selection", "evaluate_models", "select_causes"]
+
+ALPHA = 0.01
+N_FOLDS = 5
+FOLD_MAX_NFEV = 8  # fold refits start at the full fit's optimum: a few Gauss-Newton steps
+
+
+@dataclass
+class Evaluation:
+    """A model fitted on all cycles plus its cycle-blocked held-out errors (per cycle, shape (k,))."""
+
+    spec: ModelSpec
+    fit: Fit
+    sse: np.ndarray
+    cnt: np.ndarray
+
+    @property
+    def cycle_mse(self) -> np.ndarray:
+        return self.sse / np.maximum(self.cnt, 1)
+
+    @property
+    def heldout_rmse_nm(self) -> float:
+        return float(np.sqrt(self.sse.sum() / max(self.cnt.sum(), 1)))
+
+
+def folds(k: int, n_folds: int = N_FOLDS) -> list[np.ndarray]:
+    """Contiguous blocks of cycle indices."""
+    return [b for b in np.array_split(np.arange(k), min(n_folds, k)) if b.size]
+
+
+class Evaluator:
+    """Fits and held-out scores, cached per model."""
+
+    def __init__(self, d: Data) -> None:
+        self.d = d
+        self.folds = folds(d.n_cycles)
+        self.cache: dict[tuple, Evaluation] = {}
+
+    def parent_of(self, spec: ModelSpec) -> Evaluation | None:
+        """The cached model with the most causes that is a strict subset (same lag kind if any)."""
+        best = None
+        items = sorted(self.cache.items(), key=lambda kv: (len(kv[0][0]), sorted(kv[0][0]), kv[0][1]))
+        for (c, kind), ev in items:
+            if c < spec.causes and ("sensor_lag" not in c or kind == spec.lag_kind):
+                if best is None or len(c) >= len(best.spec.causes):
+                    best = ev
+        return best
+
+    def __call__(self, spec: ModelSpec) -> Evaluation:
+        if spec.key in self.cache:
+            return self.cache[spec.key]
+        d = self.d
+        parent = self.parent_of(spec)
+        full = fit_model(spec, d, d.fit, parent=parent.fit if parent else None)
+        sse = np.zeros(d.n_cycles)
+        cnt = np.zeros(d.n_cycles)
+        for test in self.folds:
+            train = d.fit & ~np.isin(d.cycle, test)
+            f = fit_model(spec, d, train, x0=full.x, max_nfev=FOLD_MAX_NFEV, tight=False)
+            s, c = heldout_errors(f, d, test)
+            sse += s
+            cnt += c
+        ev = Evaluation(spec, full, sse, cnt)
+        self.cache[spec.key] = ev
+        return ev
+
+
+@dataclass
+class Comparison:
+    """Held-out comparison of model ``after`` against ``before`` (adds or removes one cause)."""
+
+    cause: str
+    before: Evaluation
+    after: Evaluation
+    p_value: float
+    gain_pct: float
+    improved_cycles: int
+    n_cycles: int
+
+    def statistic(self, alpha_eff: float) -> dict:
+        d = self.before.cycle_mse - self.after.cycle_mse
+        rel = d / np.maximum(self.before.cycle_mse, 1e-300)
+        return {
+            "test": "one-sided Wilcoxon signed-rank, per-cycle held-out MSE before - after",
+            "p_value": self.p_value,
+            "alpha": alpha_eff,
+            "n_cycles": self.n_cycles,
+            "cycles_improved": self.improved_cycles,
+            "median_cycle_gain_pct": float(100.0 * np.median(rel)),
+            "heldout_rmse_gain_pct": self.gain_pct,
+        }
+
+
+def compare(cause: str, before: Evaluation, after: Evaluation) -> Comparison:
+    valid = (before.cnt > 0) & (after.cnt > 0)
+    dd = (before.cycle_mse - after.cycle_mse)[valid]
+    if dd.size < 2 or np.all(dd == 0):
+        p = 1.0
+    else:
+        p = float(wilcoxon(dd, alternative="greater", zero_method="zsplit").pvalue)
+    gain = (
+        100.0 * (1.0 - after.heldout_rmse_nm / before.heldout_rmse_nm) if before.heldout_rmse_nm > 0 else 0.0
+    )
+    return Comparison(cause, before, after, p, float(gain), int((dd > 0).sum()), int(dd.size))
+
+
+@dataclass
+class Selection:
+    """Outcome of the decision."""
+
+    baseline: Evaluation
+    final: Evaluation
+    chain: list[Comparison]  # the selected causes, added one by one from the baseline (largest gain first)
+    drop_one: dict[str, Comparison]  # final vs final minus the cause
+    rejected: list[dict]
+    subsets: list[dict]  # every subset: held-out RMSE, admissible, justified, bounds
+    alpha: float = ALPHA
+    min_gain_pct: float = 0.5
+    alpha_eff: float = ALPHA
+    evaluator: Evaluator | None = None
+    marginal: list[str] = field(default_factory=list)
+
+
+def _supported(c: Comparison, alpha_eff: float, min_gain_pct: float) -> bool:
+    return c.p_value < alpha_eff and c.gain_pct >= min_gain_pct
+
+
+def is_marginal(p: float, alpha_eff: float) -> bool:
+    """A p-value within a factor 2 of the threshold (the decision could flip on another machine)."""
+    return alpha_eff / 2.0 <= p <= 2.0 * alpha_eff
+
+
+def _failed(cm: Comparison, a_eff: float, min_gain_pct: float) -> str:
+    parts = []
+    if not cm.p_value < a_eff:
+        parts.append(f"not significant (needs p < {a_eff:.3g})")
+    if not cm.gain_pct >= min_gain_pct:
+        parts.append(f"gain below the {min_gain_pct:g} % relevance margin")
+    return " and ".join(parts) or "not selected"
+
+
+def _change(gain_pct: float) -> str:
+    """Held-out RMSE change in words (positive gain = lower error = better)."""
+    if gain_pct >= 0:
+        return f"better by {gain_pct:.2f} %"
+    return f"worse by {-gain_pct:.2f} %"
+
+
+def _subsets(candidates: tuple[str, ...]) -> list[frozenset[str]]:
+    out = []
+    for r in range(len(candidates) + 1):
+        out += [frozenset(c) for c in itertools.combinations(candidates, r)]
+    return out
+
+
+def select_causes(
+    d: Data,
+    candidates: tuple[str, ...] = CAUSES,
+    alpha: float = ALPHA,
+    min_gain_pct: float = 0.5,
+) -> Selection:
+    """All-subsets selection on held-out cycles (module docstring)."""
+    ev = Evaluator(d)
+    a_eff = alpha / max(1, len(candidates))
+    best_of: dict[frozenset[str], Evaluation] = {}
+    variants: dict[frozenset[str], dict[str, Evaluation]] = {}
+    kind = "lag"
+    if "sensor_lag" in candidates:
+        # the form of the timing error (first-order lag or pure delay) is decided once, on the
+        # single-cause models, by held-out RMSE (an implausible fit loses)
+        vs = {k: ev(ModelSpec(frozenset({"sensor_lag"}), k)) for k in LAG_KINDS}
+        kind = min(vs, key=lambda k: (bool(vs[k].fit.implausible), vs[k].heldout_rmse_nm))
+        variants[frozenset({"sensor_lag"})] = vs
+    for sub in _subsets(tuple(c for c in CAUSES if c in candidates)):
+        best_of[sub] = ev(ModelSpec(sub, kind))
+    table = []
+    justified: dict[frozenset[str], bool] = {}
+    for sub, e in best_of.items():
+        drops = {c: compare(c, best_of[sub - {c}], e) for c in sub}
+        just = all(_supported(cm, a_eff, min_gain_pct) for cm in drops.values())
+        justified[sub] = just
+        table.append({
+            "model": e.spec.label,
+            "heldout_rmse_nm": e.heldout_rmse_nm,
+            "admissible": not e.fit.implausible,
+            "justified": just,
+            "at_bounds": list(e.fit.at_bounds),
+            "implausible": list(e.fit.implausible),
+            "drop_one": {c: {"p_value": cm.p_value, "gain_pct": cm.gain_pct} for c, cm in drops.items()},
+        })
+    ok = [s for s in best_of if justified[s] and (not best_of[s].fit.implausible or not s)]
+    chosen = min(ok, key=lambda s: (best_of[s].heldout_rmse_nm, len(s), sorted(s)))
+    final = best_of[chosen]
+    base = best_of[frozenset()]
+    drop_one = {c: compare(c, best_of[chosen - {c}], final) for c in chosen}
+    # the selected causes in the order of their gain when added one by one from the baseline
+    chain: list[Comparison] = []
+    cur: frozenset[str] = frozenset()
+    left = set(chosen)
+    while left:
+        comps = [compare(c, best_of[cur], best_of[cur | {c}]) for c in sorted(left)]
+        best = max(comps, key=lambda c: c.gain_pct)
+        chain.append(best)
+        cur = cur | {best.cause}
+        left.discard(best.cause)
+    marginal = [f"{c}: drop-one p = {cm.p_value:.3g} is within a factor 2 of the threshold {a_eff:.3g}"
+                for c, cm in drop_one.items() if is_marginal(cm.p_value, a_eff)]
+    rejected = []
+    for c in candidates:
+        if c in chosen:
+            continue
+        with_c = chosen | {c}
+        e = best_of[with_c]
+        cm = compare(c, final, e)
+        others = "+".join(sorted(chosen)) or "the baseline"
+        why = (
+            f"adding it to {others} makes the held-out RMSE {_change(cm.gain_pct)} "
+            f"({cm.improved_cycles}/{cm.n_cycles} cycles better, Wilcoxon p = {cm.p_value:.3g}); "
+        )
+        reasons = []
+        if e.fit.implausible:
+            reasons.append(
+                "its fit sits on a plausibility bound (" + ", ".join(e.fit.at_bounds) + ")"
+                + (f": {d.lag_limit_reason}" if c == "sensor_lag" else "")
+            )
+        if not _supported(cm, a_eff, min_gain_pct):
+            reasons.append(_failed(cm, a_eff, min_gain_pct))
+        elif not justified[with_c]:
+            weak = [x for x in with_c
+                    if not _supported(compare(x, best_of[with_c - {x}], e), a_eff, min_gain_pct)]
+            reasons.append("with it, " + ", ".join(sorted(weak)) + " no longer pays its way (drop-one test)")
+        elif e.heldout_rmse_nm >= final.heldout_rmse_nm:
+            reasons.append("a justified model without it scores better on held-out cycles")
+        solo = best_of[frozenset({c})]
+        if c in ("hysteresis", "sensor_lag", "shape"):
+            rivals = [r for r in ("hysteresis", "sensor_lag", "shape") if r in chosen and r != c]
+            if rivals and compare(c, base, solo).gain_pct > 0:
+                reasons.append(
+                    f"on its own it improves the baseline, but {', '.join(rivals)} explains the same "
+                    f"misfit better ({solo.heldout_rmse_nm:.4g} vs {final.heldout_rmse_nm:.4g} N m held out)"
+                )
+        if is_marginal(cm.p_value, a_eff):
+            marginal.append(f"{c}: p = {cm.p_value:.3g} is within a factor 2 of the threshold {a_eff:.3g}")
+            reasons.append("MARGINAL: p within a factor 2 of the threshold")
+        rejected.append({"cause": c, "why": why + "; ".join(reasons or ["not selected"]),
+                         "heldout_rmse_with_nm": e.heldout_rmse_nm, "p_value": cm.p_value,
+                         "gain_pct": cm.gain_pct, "at_bounds": list(e.fit.at_bounds)})
+    return Selection(base, final, chain, drop_one, rejected, table, alpha, min_gain_pct, a_eff, ev, marginal)
+
+
+def evaluate_models(d: Data, specs: list[ModelSpec]) -> list[Evaluation]:
+    """Held-out evaluation of arbitrary models (for reports and tests)."""
+    ev = Evaluator(d)
+    return [ev(s) for s in specs]

@@ -1,0 +1,181 @@
+"""Robustness of ``diagnose`` (issue 8 items 10, 11): implausible records are refused with the
+reason, bad options are rejected, outputs are checked before the computation, and no input gives
+a traceback. Every refusal here happens before any fitting, so the file runs in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drillsim_ros.diagnosis import pipeline
+from drillsim_ros.diagnosis.chain import MeasurementChain, estimate_smoothing_window
+from drillsim_ros.diagnosis.cli import main
+from drillsim_ros.diagnosis.io import load_csv
+from drillsim_ros.diagnosis.record import DiagnosisInputError, Record
+from drillsim_ros.diagnosis.segment import segment
+from drillsim_ros.diagnosis.selection import is_marginal
+from drillsim_ros.diagnosis.synthetic import generate, write_csv
+
+
+@pytest.fixture(scope="module")
+def base_record() -> Record:
+    return generate(1, "none").record
+
+
+def _csv(tmp_path: Path, rec: Record, name: str = "r.csv") -> Path:
+    return write_csv(rec, tmp_path / name)
+
+
+def _scaled(rec: Record, **factors: float) -> Record:
+    cols = {k: getattr(rec, k) for k in ("time_s", "bit_speed_rad_s", "bit_torque_nm", "surface_speed_rad_s",
+                                         "wob_n")}
+    for k, f in factors.items():
+        cols[k] = cols[k] * f
+    return Record(**cols, source="scaled")
+
+
+def _no_compute(monkeypatch: pytest.MonkeyPatch) -> None:
+    def boom(*a, **k):  # the refusal must come before any analysis
+        raise AssertionError("diagnose() ran although the options/outputs were invalid")
+
+    monkeypatch.setattr(pipeline, "diagnose", boom)
+
+
+def _run(capsys: pytest.CaptureFixture, args: list[str]) -> tuple[int, str]:
+    code = main(args)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+@pytest.mark.parametrize(("factors", "needle"), [
+    ({"bit_speed_rad_s": 1e300, "surface_speed_rad_s": 1e300, "bit_torque_nm": 1e300}, "not a physical"),
+    ({"bit_torque_nm": 1e200}, "not a physical"),
+    ({"time_s": 1000.0}, "Is time_s in seconds"),  # time in ms
+])
+def test_implausible_scaling_refused(tmp_path, capsys, base_record, factors, needle) -> None:
+    p = _csv(tmp_path, _scaled(base_record, **factors))
+    code, err = _run(capsys, [str(p)])
+    assert code == 2 and needle in err, err
+
+
+def test_random_noise_refused(tmp_path, capsys) -> None:
+    rng = np.random.default_rng(3)
+    n = 6000
+    rec = Record(np.arange(n) * 0.02, rng.normal(10.0, 8.0, n), rng.normal(8000.0, 2000.0, n),
+                 np.full(n, 10.0), np.full(n, 245e3), source="noise")
+    code, err = _run(capsys, [str(_csv(tmp_path, rec))])
+    assert code == 2 and "stick-slip signature" in err, err
+
+
+def test_torque_from_another_run_refused(base_record) -> None:
+    """Speed with stick-slip but a torque channel that is noise: no signature in the torque."""
+    rng = np.random.default_rng(4)
+    rec = _scaled(base_record)
+    rec.bit_torque_nm = rng.normal(np.mean(rec.bit_torque_nm), np.std(rec.bit_torque_nm), rec.n)
+    with pytest.raises(DiagnosisInputError, match="torque channel"):
+        segment(rec)
+
+
+@pytest.mark.parametrize("opt", [
+    ["--alpha", "5"], ["--alpha", "0"], ["--alpha", "0.5"], ["--alpha", "nan"], ["--min-gain-pct", "nan"],
+    ["--min-gain-pct", "-1"], ["--min-gain-pct", "inf"], ["--max-cycles", "3"], ["--wob-n", "inf"],
+    ["--causes", "shape,shape"]])
+def test_bad_options_refused(tmp_path, capsys, monkeypatch, base_record, opt) -> None:
+    p = _csv(tmp_path, base_record)
+    _no_compute(monkeypatch)
+    code, err = _run(capsys, [str(p), *opt])
+    assert code == 2 and err.strip(), err
+
+
+def test_outputs_checked_before_computation(tmp_path, capsys, monkeypatch, base_record) -> None:
+    p = _csv(tmp_path, base_record)
+    _no_compute(monkeypatch)
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    code, err = _run(capsys, [str(p), "--report", str(afile)])
+    assert code == 2 and "not a directory" in err
+    code, err = _run(capsys, [str(p), "--json", "/proc/x.json"])
+    assert code == 2 and "--json" in err
+    code, err = _run(capsys, [str(p), "--report", "/proc/rep"])
+    assert code == 2 and "--report" in err
+    code, err = _run(capsys, [str(p), "--json", str(tmp_path)])
+    assert code == 2 and "directory" in err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_json_encoded_mcap_from_another_tool(tmp_path, capsys) -> None:
+    from mcap.writer import Writer
+
+    p = tmp_path / "other.mcap"
+    with p.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="other-tool")
+        sid = w.register_schema("Speed", "jsonschema", b'{"type": "object"}')
+        for topic in ("/bit/speed", "/bit/torque"):
+            cid = w.register_channel(topic, "json", sid)
+            for i in range(100):
+                w.add_message(cid, log_time=i * 10_000_000, publish_time=i * 10_000_000,
+                              data=json.dumps({"data": 1.0}).encode())
+        w.finish()
+    code, err = _run(capsys, [str(p)])
+    assert code == 2 and "MCAP" in err, err
+
+
+def test_smoothing_window_estimate() -> None:
+    """A real box on noisy data is found; white noise shows none (W = 1)."""
+    rng = np.random.default_rng(0)
+    for w in (1, 2, 5, 7):
+        x = MeasurementChain(window=w).record(rng.normal(size=20000))
+        assert estimate_smoothing_window(x, np.ones(x.size, bool), 50.0)[0] == w
+
+
+def test_no_smoothing_window_on_raw_sim_recording(tmp_path) -> None:
+    """A sim-node MCAP (raw, unsmoothed samples): WOB and surface speed read from the recorded
+    topics, no smoothing window estimated (issue 10 item 7)."""
+    rec_mod = pytest.importorskip("drillsim_ros.recording")
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from drillsim_ros.diagnosis.io import load_record
+
+    syn = generate(2, "none", noise_frac=0.0, speed_noise_rad_s=0.0, window=1)
+    r = syn.record
+    p = tmp_path / "sim.mcap"
+    with rec_mod.McapRecorder(str(p)) as m:
+        m.add_topic("/bit/speed", "std_msgs/msg/Float64")
+        m.add_topic("/bit/torque", "std_msgs/msg/Float64")
+        m.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        m.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
+        diag = DiagnosticArray(status=[DiagnosticStatus(name="drillsim", values=[
+            KeyValue(key="publish_rate_hz", value="50"),
+            KeyValue(key="wob_setpoint_n", value=f"{syn.wob_n:.6g}")])])
+        m.write("/diagnostics", diag, log_time_ns=0)
+        for t, w, T, s in zip(r.time_s, r.bit_speed_rad_s, r.bit_torque_nm, r.surface_speed_rad_s):
+            ns = round(t * 1e9)
+            m.write("/bit/speed", Float64(data=float(w)), log_time_ns=ns)
+            m.write("/bit/torque", Float64(data=float(T)), log_time_ns=ns)
+            m.write("/joint_states", JointState(name=["top_drive", "bit"], velocity=[float(s), float(w)]),
+                    log_time_ns=ns)
+    rec = load_record(p)
+    assert rec.wob_n is not None and rec.wob_n[0] == pytest.approx(syn.wob_n, rel=1e-5)
+    assert rec.surface_speed_rad_s is not None
+    assert segment(rec).window == 1
+
+
+def test_marginal_rule() -> None:
+    assert is_marginal(0.004, 0.0025) and is_marginal(0.0013, 0.0025)
+    assert not is_marginal(0.0001, 0.0025) and not is_marginal(0.02, 0.0025)
+
+
+def test_csv_with_huge_values_loads_refused(tmp_path) -> None:
+    p = tmp_path / "h.csv"
+    rows = "".join(f"{i * 0.02},1e300,1e300\n" for i in range(100))
+    p.write_text("time_s,bit_speed_rad_s,bit_torque_nm\n" + rows)
+    with pytest.raises(DiagnosisInputError, match="not a physical"):
+        load_csv(p)
