@@ -1,0 +1,216 @@
+"""The compiled stepping kernel: agreement with the numba kernel it replaced (numbers stored from it),
+bit-identical results across the AVX-512 / AVX2 / baseline copies, tiles and threads, law partials,
+failed-lane isolation, GIL release and the ISA override."""
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drillsim_ros.model import Simulator, build_rom, kernel, load_string_config, rpm_to_rad_s
+from drillsim_ros.model.laws import FlexibleLaw, HystereticLaw, ReversibleLaw
+
+REF = json.loads((Path(__file__).parent / "data" / "kernel_reference.json").read_text())
+CFG = load_string_config()
+ROM = build_rom(CFG, REF["rom_modes"])
+LAWS = {"hysteretic_0.14": HystereticLaw(beta1=0.14), "hysteretic_0.56": HystereticLaw(beta1=0.56),
+        "reversible": FlexibleLaw(), "eq11": ReversibleLaw()}
+ISAS = kernel.supported_isas()
+
+
+@pytest.fixture
+def isa():
+    """Restore automatic ISA selection's copy after a test that forces one."""
+    prev = kernel.isa()
+    yield kernel.set_isa
+    kernel.set_isa(prev)
+
+
+def ref_sim(law, scheme, n=None, **kw) -> Simulator:
+    rpm, wob, rock = (np.array(REF[k])[:n] for k in ("rpm", "wob_n", "rock_factor"))
+    sim = Simulator(ROM, law, scheme=scheme, top_drive=CFG.top_drive, n_points=rpm.size, **kw)
+    sim.set_rock_factor(rock)
+    sim.reset(rpm_to_rad_s(rpm), wob)
+    return sim
+
+
+@pytest.mark.parametrize("case", sorted(REF["cases"]))
+def test_agrees_with_the_numba_kernel(case):
+    """Same trajectories as the numba kernel: implicit scheme to the Newton tolerance, over the
+    whole 5 s (observed: 1e-15 rad/s after 0.1 s, |dSS| 1e-10 after 5 s); the explicit paper
+    scheme's stick chatter amplifies ulp-level law differences, so there the integrated motion of
+    the first 0.1 s and the statistics of the next 4.9 s agree (observed |dSS| <= 3e-4)."""
+    lname, scheme = case.split("/")
+    r = REF["cases"][case]
+    sim = ref_sim(LAWS[lname], scheme)
+    tr = sim.advance(200, record_every=50)
+    short = r["short"]
+    if scheme == "implicit":
+        np.testing.assert_allclose(sim.bit_speed_rad_s, short["bit_speed"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(tr.bit_speed_rad_s, short["rec_bit_speed"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(tr.bit_angle_rad, short["rec_bit_angle"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(tr.surface_torque_nm, short["rec_surface_torque"], rtol=0, atol=1e-6)
+    else:  # the stick chatter (+-4e-3 rad/s relay) decorrelates; its integral does not
+        np.testing.assert_allclose(tr.bit_angle_rad, short["rec_bit_angle"], rtol=0, atol=1e-5)
+        np.testing.assert_allclose(tr.surface_torque_nm, short["rec_surface_torque"], rtol=0, atol=500.0)
+    sim.advance(6000 - 200)
+    sim.reset_stats()
+    sim.advance(4000)
+    np.testing.assert_array_equal(sim.status, r["status"])
+    st = sim.stats
+    if scheme == "implicit":
+        np.testing.assert_allclose(sim.severity(), r["severity"], rtol=0, atol=1e-7)
+        np.testing.assert_allclose(st[:, kernel.ST_MIN_BIT_SPEED], r["min_bit_speed"], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(st[:, kernel.ST_MAX_BIT_SPEED], r["max_bit_speed"], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(sim.bit_speed_rad_s, r["bit_speed"], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(sim.q, r["q"], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(sim.mean_bit_torque_nm(), r["mean_bit_torque"], rtol=1e-7)
+        # same solver path: Newton iterations per point within 2 % of numba's
+        np.testing.assert_allclose(st[:, kernel.ST_SOLVER_ITERATIONS], r["solver_iterations"], rtol=2e-2)
+    else:
+        np.testing.assert_allclose(sim.severity(), r["severity"], rtol=0, atol=3e-3)
+        np.testing.assert_allclose(sim.mean_bit_torque_nm(), r["mean_bit_torque"], rtol=2e-3)
+
+
+def test_law_agrees_with_the_numba_kernel_to_rounding():
+    """Eq. 12 + 13 incl. w = 0, +-1e-12, subnormal and 1e3 rad/s: |error| a few ulp (the pow as
+    exp(b log y) of both implementations is conditioned ~|b log y| ulp)."""
+    lw = REF["law"]
+    w, a, wob = (np.array(lw[k]) for k in ("w", "a", "wob"))
+    for name, law in LAWS.items():
+        got = law.torque(w, a, wob)
+        np.testing.assert_allclose(got, lw[name], rtol=1e-13, atol=1e-300, err_msg=name)
+
+
+def test_law_partials_match_finite_differences():
+    law = HystereticLaw(beta1=0.56)
+    p = law.packed()
+    w = np.array([0.05, 0.5, 3.0, 12.0, -0.7])
+    a = np.array([0.01, -0.2, 1.5, -3.0, 0.4])
+    wob = np.full(w.size, 200e3)
+    t, tw, ta = (np.empty(w.size) for _ in range(3))
+    kernel.law_with_slope_array(p, w, a, wob, t, tw, ta)
+    np.testing.assert_array_equal(t, law.torque(w, a, wob))  # one law, with or without partials
+    h = 1e-6
+    fd_w = (law.torque(w + h, a, wob) - law.torque(w - h, a, wob)) / (2 * h)
+    fd_a = (law.torque(w, a + h, wob) - law.torque(w, a - h, wob)) / (2 * h)
+    np.testing.assert_allclose(tw, fd_w, rtol=1e-5)
+    np.testing.assert_allclose(ta, fd_a, rtol=1e-5, atol=1e-6)  # saturated tanh: ~0
+
+
+@pytest.mark.skipif(len(ISAS) < 2, reason="only one ISA copy on this machine")
+@pytest.mark.parametrize("scheme", ["implicit", "paper"])
+def test_every_isa_copy_gives_bit_identical_results(scheme, isa):
+    """Own exp/log/tanh, no FMA contraction: AVX-512, AVX2 and baseline agree exactly (state,
+    statistics, records, law), so decisions reproduce across CPUs."""
+    out = {}
+    for name in ISAS:
+        isa(name)
+        sim = ref_sim(LAWS["hysteretic_0.56"], scheme, parallel=False)
+        tr = sim.advance(3000, record_every=100)
+        w = np.linspace(-1, 15, 1001)
+        lawv = LAWS["hysteretic_0.56"].torque(w, np.sin(w) * 3, 245e3)
+        out[name] = (sim.q.copy(), sim.v.copy(), sim.s.copy(), sim.stats.copy(), tr.bit_torque_nm, lawv)
+    first = out[ISAS[0]]
+    for name in ISAS[1:]:
+        for x, y in zip(first, out[name]):
+            np.testing.assert_array_equal(x, y, err_msg=f"{ISAS[0]} vs {name}")
+
+
+def test_tiles_threads_and_single_points_agree_exactly():
+    """A point's result does not depend on its tile, lane, thread or batch size (P = 67 spans
+    two tiles and a partial vector; the single-point runs take the narrow-vector path)."""
+    rng = np.random.default_rng(3)
+    n = 67
+    rpm, wob = rng.uniform(50, 160, n), rng.uniform(22e3, 267e3, n)
+    law = HystereticLaw(beta1=0.14)
+    sims = []
+    for kw in ({"parallel": False}, {"parallel": True, "threads": 2}, {"parallel": True, "threads": 5}):
+        sim = Simulator(ROM, law, n_points=n, **kw)
+        sim.reset(rpm_to_rad_s(rpm), wob)
+        sim.advance(3000)  # > 20000 point-steps: the threaded split really runs
+        sims.append(sim)
+    for other in sims[1:]:
+        np.testing.assert_array_equal(sims[0].s, other.s)
+        np.testing.assert_array_equal(sims[0].q, other.q)
+        np.testing.assert_array_equal(sims[0].stats, other.stats)
+    for i in (0, 7, 8, 63, 64, 66):
+        one = Simulator(ROM, law)
+        one.reset(rpm_to_rad_s(rpm[i]), wob[i])
+        one.advance(3000)
+        np.testing.assert_array_equal(one.s[0], sims[0].s[i])
+        np.testing.assert_array_equal(one.v[0], sims[0].v[i])
+
+
+def test_failed_point_is_frozen_and_does_not_disturb_its_neighbours():
+    law = HystereticLaw(beta1=0.14)
+    rpm, wob = np.linspace(60, 150, 12), np.linspace(50e3, 250e3, 12)
+    good = Simulator(ROM, law, n_points=12)
+    bad = Simulator(ROM, law, n_points=12)
+    for s in (good, bad):
+        s.reset(rpm_to_rad_s(rpm), wob)
+        s.advance(400)
+    bad.v[5, 2] = np.inf                      # blows up in the next step
+    tr = bad.advance(400, record_every=100)
+    good.advance(400)
+    assert bad.status[5] == kernel.STATUS_NONFINITE
+    assert np.all(np.isnan(tr.bit_speed_rad_s[:, 5]))       # failed in step 1: no record after it
+    assert bad.stats[5, kernel.ST_STEPS] == 401                # the failing step counted, then frozen
+    others = np.arange(12) != 5
+    np.testing.assert_array_equal(bad.s[others], good.s[others])
+    np.testing.assert_array_equal(bad.stats[others], good.stats[others])
+    frozen = bad.s[5].copy()
+    bad.advance(100)
+    np.testing.assert_array_equal(bad.s[5], frozen)
+
+
+def test_kernel_releases_the_gil():
+    sim = Simulator(ROM, HystereticLaw(), n_points=64, parallel=False)
+    sim.reset(rpm_to_rad_s(120.0), 245e3)
+    started, done = threading.Event(), threading.Event()
+
+    def run():
+        started.set()
+        sim.advance(20000)  # ~0.03 s of CPU per 1000 steps at P = 64
+        done.set()
+
+    th = threading.Thread(target=run)
+    th.start()
+    started.wait()
+    count = 0
+    while not done.is_set():
+        count += 1
+    th.join()
+    assert count > 1000  # the main thread ran Python while the kernel stepped
+
+
+def test_isa_override_and_errors():
+    with pytest.raises(ValueError, match="unknown kernel ISA"):
+        kernel.set_isa("sse9")
+    env = dict(os.environ, DRILLSIM_KERNEL_ISA="baseline")
+    code = "from drillsim_ros.model import kernel; print(kernel.isa())"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "baseline"
+    env["DRILLSIM_KERNEL_ISA"] = "sse9"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode != 0 and "DRILLSIM_KERNEL_ISA='sse9'" in out.stderr
+
+
+def test_context_refuses_wrong_arrays():
+    q = np.zeros((3, ROM.n_modes))
+    s = np.zeros((3, kernel.S_SIZE))
+    st = np.zeros((3, kernel.ST_SIZE))
+    status = np.zeros(3, dtype=np.int64)
+    roms = (ROM.stiffness, ROM.damping, ROM.phi_bit, ROM.phi_top, ROM.rigid_load, np.zeros(kernel.ROM_SIZE))
+    with pytest.raises(ValueError, match="status"):
+        kernel.Context(*roms, 5e-4, q, q.copy(), s, status.astype(np.int32), st)
+    with pytest.raises(ValueError, match="q"):
+        kernel.Context(*roms, 5e-4, q[:, :-1].copy(), q.copy(), s, status, st)
+    ctx = kernel.Context(*roms, 5e-4, q, q.copy(), s, status, st)
+    with pytest.raises(ValueError):
+        ctx.advance(10, 7, 0.2, 5.0, None, 1, 1)  # unknown scheme
