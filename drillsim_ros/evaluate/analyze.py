@@ -1,0 +1,85 @@
+"""``analyze``: the evaluate scorecard (numbers, report.md, PNGs) from any ``sim`` MCAP recording.
+
+    python -m drillsim_ros analyze run.mcap [more.mcap ...] [--out DIR] [--json FILE]
+
+Phases come from the recording's ``events`` (scenario runs); a plain recording is one phase
+``all`` (evaluate/data.py). A file that is not a sim recording, or has too few samples, is refused
+with the reason (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["analyze", "main"]
+
+
+def analyze(paths: list[Path], out: Path | None, json_path: Path | None = None,
+            figures: bool = True) -> dict[str, Any]:
+    """Scorecard dict (evaluate's JSON layout, ``controller`` null) for the recordings; writes
+    report.md/PNGs into ``out`` when given. AnalysisError (ValueError) if a file cannot be analysed."""
+    from .data import load_run
+    from .report import score, write_comparison_figure, write_figure, write_markdown
+
+    runs = [load_run(p) for p in paths]
+    scen = sorted({r.scenario for r in runs if r.scenario})
+    card: dict[str, Any] = {"scenario": ", ".join(scen) if scen else None, "runs": []}
+    figs: dict[str, str] = {}
+    for i, (p, run) in enumerate(zip(paths, runs)):
+        card["runs"].append({"controller": None, "ok": True, "error": None,
+                             "lockstep_timeouts": run.lockstep_timeouts, "wall_s": None, "mcap": str(p),
+                             "complete": run.complete, "sim_time_s": round(float(run.time_s[-1]), 6),
+                             "phases": score(run)})
+        if not run.complete:
+            card["runs"][-1]["error"] = "unfinished recording (.part): complete chunks analysed"
+        if out is not None and figures:
+            out.mkdir(parents=True, exist_ok=True)
+            figs[str(i)] = write_figure(run, out / f"{Path(p).stem}.png", Path(p).name).name
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        if figures and len(runs) > 1:
+            figs["comparison"] = write_comparison_figure(
+                [(Path(p).name, r) for p, r in zip(paths, runs)], out / "comparison.png").name
+        write_markdown(out / "report.md", "Recording analysis", card["scenario"], card["runs"], figs)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(card, indent=2, allow_nan=False) + "\n")
+    return card
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m drillsim_ros analyze",
+                                description="Scorecard numbers, report.md and PNGs from sim MCAP "
+                                            "recording(s), split into the recorded scenario phases.")
+    p.add_argument("mcap", nargs="+", type=Path, help="sim recording(s) (.mcap, or an unfinished .part)")
+    p.add_argument("--out", type=Path, default=None, help="directory for report.md and PNGs")
+    p.add_argument("--json", type=Path, default=None, help="write the numbers as JSON here")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNGs")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    from .data import AnalysisError
+
+    try:
+        card = analyze(args.mcap, args.out, args.json, figures=not args.no_figures)
+    except (AnalysisError, OSError) as exc:
+        print(f"analyze: {exc}", file=sys.stderr)
+        return 2
+    for r in card["runs"]:
+        print(r["mcap"] + (f" ({r['error']})" if r["error"] else ""))
+        for ph in r["phases"]:
+            ss = f"{ph['ss']:.3f}" if ph["ss"] is not None else "n/a"
+            tts = ph["time_to_suppress_s"]
+            print(f"  {ph['name']:>16s} control {'on ' if ph['controller_on'] else 'off'} "
+                  f"{ph['duration_s']:7.1f} s  SS {ss}  stick {ph['stick_fraction'] or 0:.3f}  suppressed "
+                  f"after {'-' if tts is None else f'{tts:.1f} s'}  peak torque "
+                  f"{(ph['peak_surface_torque_nm'] or 0) / 1e3:.1f} kN m")
+    if args.json is None and args.out is None:
+        print(json.dumps(card, indent=2, allow_nan=False))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

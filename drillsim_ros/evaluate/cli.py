@@ -1,0 +1,169 @@
+"""``evaluate``: controller command(s) against a scenario in lock-step; scorecard JSON, report.md, PNGs.
+
+    python -m drillsim_ros evaluate --controller "python -m drillsim_ros soft_torque" \\
+        --controller "python my_controller.py" --scenario paper_rig --out results/
+
+For each ``--controller`` (one shell-style command line; no shell is run) one run: the sim in
+lock-step with the scenario and MCAP recording, the controller as a child process, on a private
+random ROS_DOMAIN_ID with loopback-only discovery; the run ends when the sim finishes the scenario.
+Then the MCAP is scored per phase (evaluate/metrics.py). Exit code 0 if every run is ok, 1 if one
+failed (reason in the JSON ``error``), 2 on bad arguments, 130 on Ctrl-C (partial results written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main", "run_evaluation"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m drillsim_ros evaluate",
+        description="Run controller command(s) against a scenario with the sim in lock-step and score "
+                    "them per phase (SS, time to suppress, stick fraction, surface torque, top-drive "
+                    "speed excursion, control effort). Writes <out>/scorecard.json (or --json), "
+                    "<out>/report.md, PNGs and each run's MCAP and logs.",
+        epilog="A controller is any program that subscribes top_drive/torque (std_msgs/Float64) and "
+               "answers each message with one top_drive/speed_setpoint; 'python'/'python3' as its "
+               "program means this interpreter. Scenarios: config/scenarios/*.yaml or a path.")
+    p.add_argument("--controller", action="append", required=True, metavar="CMD",
+                   help="controller command line (repeat for a comparison)")
+    p.add_argument("--scenario", default="paper_rig", help="scenario name or YAML path (default paper_rig)")
+    p.add_argument("--out", required=True, type=Path, help="output directory (created)")
+    p.add_argument("--json", type=Path, default=None,
+                   help="scorecard JSON path (default <out>/scorecard.json)")
+    p.add_argument("--timeout-s", type=float, default=None,
+                   help="wall-time limit per run [s] (default 60 + 2 x the scenario duration)")
+    p.add_argument("--sim-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="extra sim parameter, e.g. lockstep_timeout_s:=5.0 (repeatable)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID for the runs (default: a random private one per run)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNGs")
+    return p
+
+
+def _slug(argv: list[str]) -> str:
+    names = [a for a in argv[1:] if not a.startswith("-")] or [argv[0]]
+    base = Path(names[-1]).name
+    base = base[:-3] if base.endswith(".py") else base
+    return re.sub(r"[^A-Za-z0-9_]+", "_", base).strip("_")[:32] or "controller"
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C."""
+
+
+def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_path: Path | None = None,
+                   timeout_s: float | None = None, sim_params: list[str] = (),  # type: ignore[assignment]
+                   domain_id: int | None = None, figures: bool = True) -> tuple[dict[str, Any], int]:
+    """Run, score and report; returns (scorecard dict, exit code). ValueError on bad input."""
+    from ..runtime.scenario import Scenario
+    from .data import AnalysisError, load_run
+    from .report import score, write_comparison_figure, write_figure, write_markdown
+    from .runner import parse_command, pick_domain_id, run_scenario_processes
+
+    scn = Scenario.load(scenario)  # ScenarioError(ValueError) with the reason
+    argvs = [parse_command(c) for c in controllers]
+    for sp in sim_params:
+        if ":=" not in sp:
+            raise ValueError(f"--sim-param {sp!r}: expected NAME:=VALUE")
+    out.mkdir(parents=True, exist_ok=True)
+    json_path = json_path or out / "scorecard.json"
+    limit = timeout_s if timeout_s is not None else 60.0 + 2.0 * scn.duration_s
+    scenario_file = str(Path(scn.source).resolve()) if scn.source else scenario
+    card: dict[str, Any] = {"scenario": scn.name, "scenario_file": scenario_file,
+                            "description": scn.description, "duration_s": scn.duration_s, "runs": []}
+    datas: list[tuple[str, Any]] = []
+    figs: dict[str, str] = {}
+    code = 0
+    for i, (cmd, argv) in enumerate(zip(controllers, argvs)):
+        name = f"run{i + 1}_{_slug(argv)}"
+        mcap = out / f"{name}.mcap"
+        for stale in (mcap, mcap.with_name(mcap.name + ".part")):
+            stale.unlink(missing_ok=True)
+        dom = domain_id if domain_id is not None else pick_domain_id()
+        sim_argv = [sys.executable, "-m", "drillsim_ros", "sim", "--ros-args",
+                    "-p", "lockstep:=true", "-p", f"scenario:={scenario_file}", "-p", f"record:={mcap}",
+                    "-p", "publish_rate_hz:=100.0"]
+        for sp in sim_params:
+            sim_argv += ["-p", sp]
+        entry: dict[str, Any] = {"controller": cmd, "ok": False, "error": None, "lockstep_timeouts": None,
+                                 "wall_s": None, "mcap": str(mcap), "phases": [], "domain_id": dom,
+                                 "logs": {"sim": f"{name}.sim.log",
+                                          **{f"controller{k + 1}": f"{name}.ctl{k + 1}.log" for k in [0]}}}
+        card["runs"].append(entry)
+        try:
+            oc = run_scenario_processes(sim_argv, [argv], out / name, domain_id=dom, timeout_s=limit)
+        except KeyboardInterrupt:
+            entry["error"] = "interrupted (Ctrl-C / SIGTERM); all processes stopped"
+            code = 130
+            break
+        entry.update(ok=oc.ok, error=oc.error, wall_s=round(oc.wall_s, 3))
+        try:
+            run = load_run(mcap)
+        except AnalysisError as exc:
+            entry["ok"] = False
+            entry["error"] = "; ".join(x for x in (entry["error"], f"no scorecard: {exc}") if x)
+            continue
+        entry["phases"] = score(run)
+        entry["lockstep_timeouts"] = run.lockstep_timeouts
+        entry["sim_time_s"] = round(float(run.time_s[-1]), 6)
+        entry["real_time_factor"] = round(entry["sim_time_s"] / oc.wall_s, 2) if oc.wall_s > 0 else None
+        ended = any(ev.get("event") == "end" for ev in run.events)
+        if entry["ok"] and (not ended or len(entry["phases"]) != len(scn.phases)):
+            entry["ok"] = False
+            entry["error"] = (f"the recording holds {len(entry['phases'])} of {len(scn.phases)} phases"
+                              + ("" if ended else " and no end event") + ": the scenario did not complete")
+        if entry["ok"] and entry["lockstep_timeouts"] is None:
+            entry["error"] = "warning: lockstep_timeouts not found in the recorded diagnostics"
+        datas.append((f"run {i + 1}: {cmd}", run))
+        if figures:
+            figs[str(i)] = write_figure(run, out / f"{name}.png", f"{scn.name}: {cmd}").name
+    if any(not r["ok"] for r in card["runs"]) and code == 0:
+        code = 1
+    if figures and len(datas) > 1:
+        figs["comparison"] = write_comparison_figure(datas, out / "comparison.png").name
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(card, indent=2, allow_nan=False, default=str) + "\n")
+    write_markdown(out / "report.md", f"Controller evaluation: {scn.name}", scn.name, card["runs"], figs,
+                   intro=scn.description)
+    return card, code
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+
+    def _term(*_: Any) -> None:
+        raise _Terminated()
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    t0 = time.monotonic()
+    try:
+        card, code = run_evaluation(args.controller, args.scenario, args.out, json_path=args.json,
+                                    timeout_s=args.timeout_s, sim_params=args.sim_param,
+                                    domain_id=args.domain_id, figures=not args.no_figures)
+    except (ValueError, OSError) as exc:
+        print(f"evaluate: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    for r in card["runs"]:
+        phases = ", ".join(f"{p['name']}: SS {p['ss']:.3f}" if p.get("ss") is not None else p["name"]
+                           for p in r["phases"])
+        state = "ok" if r["ok"] else f"FAILED ({r['error']})"
+        print(f"{r['controller']}: {state}; {phases}; wall {r['wall_s']} s")
+    print(f"scorecard: {args.json or args.out / 'scorecard.json'}, report: {args.out / 'report.md'} "
+          f"({time.monotonic() - t0:.1f} s)")
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""Per-phase scorecard numbers of a sim run (ROS-free, numpy).
+
+Definitions (SI; samples are the sim's state messages, one per control period, at times t in
+(phase start, phase end]):
+
+- ``ss``: stick-slip severity (paper Sec. 4) over the last ``SS_WINDOW_S`` = 30 s of the phase (the
+  whole phase if shorter; ``ss_window_s`` says which): (max - min bit speed) / (2 x the mean
+  top-drive speed over the same window), ``model.analysis.severity``.
+- ``time_to_suppress_s``: time from the phase start to the end of the first trailing
+  ``SUPPRESS_WINDOW_S`` = 10 s window (longer than one stick-slip period, 1/0.116 Hz = 8.6 s) whose
+  SS is below ``SUPPRESS_SS`` = 0.3, provided every later window in the phase stays below it; null
+  if the phase ends above 0.3 or is shorter than the window. So its smallest value is 10 s.
+- ``stick_fraction``: fraction of the phase's samples with the bit below ``STICK_FRACTION`` x the
+  phase's mean top-drive speed (the constant of the diagnosis' stick detector).
+- ``peak_surface_torque_nm`` = max |T_surf|, ``rms_surface_torque_nm`` = sqrt(mean T_surf^2) (includes
+  the mean drilling torque), ``surface_torque_std_nm`` (its oscillating part).
+- ``top_speed_excursion_rad_s`` = max |Omega_top - Omega_ref| (Omega_ref = the sim's
+  ``top_drive/speed_reference``); ``control_effort_rms_rad_s`` = RMS(Omega_top - Omega_ref): how
+  much the scheme moves the top drive away from the driller's reference.
+- ``mean_bit_speed_rad_s``, ``mean_top_speed_rad_s``; ``mean_surface_power_kw`` = mean(Omega_top T_surf).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..model.analysis import severity
+
+__all__ = ["SS_WINDOW_S", "STICK_FRACTION", "SUPPRESS_SS", "SUPPRESS_WINDOW_S", "Segment",
+           "phase_metrics", "sliding_severity"]
+
+try:  # one stick threshold for every tool (diagnosis' stick detector)
+    from ..diagnosis.segment import STICK_FRACTION
+except ImportError:  # pragma: no cover - older layout
+    from ..diagnosis.cycles import STICK_FRACTION
+
+SS_WINDOW_S = 30.0
+SUPPRESS_WINDOW_S = 10.0
+SUPPRESS_SS = 0.3
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A phase of a run: samples with t in (start_s, end_s]; ``controller_on`` as the sim applied it."""
+
+    name: str
+    index: int
+    controller_on: bool
+    start_s: float
+    end_s: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+def sliding_severity(time_s: np.ndarray, bit_speed_rad_s: np.ndarray, top_speed_rad_s: np.ndarray,
+                     window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """SS over every trailing window of ``window_s`` [s] of uniformly spaced samples.
+
+    Returns (window end times, SS), shape (n - m + 1,) with m samples per window; empty if the
+    record is shorter than one window.
+    """
+    t = np.asarray(time_s, float)
+    if t.size < 2:
+        return np.zeros(0), np.zeros(0)
+    m = max(round(window_s / float(np.median(np.diff(t)))), 2)
+    if t.size < m:
+        return np.zeros(0), np.zeros(0)
+    win = np.lib.stride_tricks.sliding_window_view
+    w = win(np.asarray(bit_speed_rad_s, float), m)
+    top = np.convolve(np.asarray(top_speed_rad_s, float), np.ones(m) / m, mode="valid")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ss = (w.max(axis=1) - w.min(axis=1)) / (2.0 * np.abs(top))
+    return t[m - 1:], ss
+
+
+def _f(x: float) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def phase_metrics(seg: Segment, time_s: np.ndarray, bit_speed_rad_s: np.ndarray, top_speed_rad_s: np.ndarray,
+                  surface_torque_nm: np.ndarray, speed_reference_rad_s: np.ndarray | None = None) -> dict:
+    """The scorecard entry of one phase (see the module docstring); arrays of shape (n,) over the
+    whole run, the phase's samples are selected here. Numbers that cannot be computed are None."""
+    t = np.asarray(time_s, float)
+    sel = (t > seg.start_s + 1e-9) & (t <= seg.end_s + 1e-9)
+    out: dict[str, Any] = {"name": seg.name, "controller_on": bool(seg.controller_on),
+                           "duration_s": round(seg.duration_s, 9), "samples": int(sel.sum())}
+    keys = ("ss", "ss_window_s", "stick_fraction", "time_to_suppress_s", "peak_surface_torque_nm",
+            "rms_surface_torque_nm", "surface_torque_std_nm", "top_speed_excursion_rad_s",
+            "control_effort_rms_rad_s", "mean_bit_speed_rad_s", "mean_top_speed_rad_s",
+            "mean_surface_power_kw")
+    out.update(dict.fromkeys(keys))
+    out.update(seg.extra)
+    if out["samples"] < 2:
+        return out
+    tp, w, om, tq = t[sel], bit_speed_rad_s[sel], top_speed_rad_s[sel], surface_torque_nm[sel]
+    ref = speed_reference_rad_s[sel] if speed_reference_rad_s is not None else np.full_like(om, om.mean())
+    win = tp > seg.end_s - SS_WINDOW_S + 1e-9
+    out["ss"] = _f(severity(w[win], float(om[win].mean())))
+    out["ss_window_s"] = round(min(SS_WINDOW_S, seg.duration_s), 9)
+    out["stick_fraction"] = float(np.mean(w < STICK_FRACTION * abs(float(om.mean()))))
+    te, ss = sliding_severity(tp, w, om, SUPPRESS_WINDOW_S)
+    if ss.size and ss[-1] < SUPPRESS_SS:
+        above = np.nonzero(~(ss < SUPPRESS_SS))[0]
+        first = 0 if above.size == 0 else above[-1] + 1
+        out["time_to_suppress_s"] = round(float(te[first] - seg.start_s), 6)
+    dev = om - ref
+    out.update(peak_surface_torque_nm=float(np.max(np.abs(tq))),
+               rms_surface_torque_nm=float(np.sqrt(np.mean(tq**2))),
+               surface_torque_std_nm=float(np.std(tq)),
+               top_speed_excursion_rad_s=float(np.max(np.abs(dev))),
+               control_effort_rms_rad_s=float(np.sqrt(np.mean(dev**2))),
+               mean_bit_speed_rad_s=float(np.mean(w)), mean_top_speed_rad_s=float(np.mean(om)),
+               mean_surface_power_kw=float(np.mean(om * tq)) / 1e3)
+    return out

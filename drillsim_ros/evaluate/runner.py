@@ -1,0 +1,188 @@
+"""Run one scenario: the sim in lock-step plus controller commands as child processes.
+
+Every child gets its own process group (``start_new_session``), the run's private
+``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, and on Linux a parent-death
+signal (SIGTERM if this process dies). Stopping is ordered: the sim first (SIGINT, so it finishes
+the recording), then the controllers; each group gets SIGINT, then SIGTERM, then SIGKILL, so nothing
+is left running, also on Ctrl-C or when a controller crashes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import random
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["ChildSpec", "RunOutcome", "parse_command", "pick_domain_id", "run_scenario_processes"]
+
+DOMAIN_RANGE = (101, 232)  # FastDDS port mapping allows <= 232; tests use 1..100 (test/conftest.py)
+
+
+def pick_domain_id(rng: random.Random | None = None) -> int:
+    """A random ROS_DOMAIN_ID for one run (not the caller's own)."""
+    r = rng or random.SystemRandom()
+    own = os.environ.get("ROS_DOMAIN_ID", "")
+    while True:
+        d = r.randint(*DOMAIN_RANGE)
+        if str(d) != own:
+            return d
+
+
+def parse_command(cmd: str) -> list[str]:
+    """Split one shell-style command line (no shell is run); ``python``/``python3`` as the program
+    means this interpreter (so the venv's packages are there). ValueError with the reason."""
+    try:
+        argv = shlex.split(cmd)
+    except ValueError as exc:
+        raise ValueError(f"cannot parse controller command {cmd!r}: {exc}") from None
+    if not argv:
+        raise ValueError("empty controller command")
+    if argv[0] in ("python", "python3"):
+        argv[0] = sys.executable
+    elif shutil.which(argv[0]) is None and not Path(argv[0]).is_file():
+        raise ValueError(f"controller command {cmd!r}: program {argv[0]!r} not found")
+    return argv
+
+
+def _pdeathsig() -> None:  # runs in the child before exec (Linux only; best effort)
+    with contextlib.suppress(Exception):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+@dataclass
+class ChildSpec:
+    label: str
+    argv: list[str]
+    log: Path
+    proc: subprocess.Popen | None = None
+
+
+@dataclass
+class RunOutcome:
+    ok: bool
+    error: str | None
+    wall_s: float
+    sim_returncode: int | None
+    children: list[ChildSpec] = field(default_factory=list)
+    interrupted: bool = False
+
+
+def _env(domain_id: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    pkg_root = str(Path(__file__).resolve().parents[2])  # the drillsim_ros this evaluate runs
+    env["PYTHONPATH"] = os.pathsep.join([pkg_root, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def _start(c: ChildSpec, env: dict[str, str]) -> None:
+    fh = open(c.log, "wb")  # the child keeps its own descriptor
+    try:
+        c.proc = subprocess.Popen(c.argv, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL, start_new_session=True,
+                                  preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
+    finally:
+        fh.close()
+
+
+def _signal_group(p: subprocess.Popen, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(p.pid, sig)
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def stop(children: list[ChildSpec], grace_s: float = 10.0) -> None:
+    """SIGINT -> SIGTERM -> SIGKILL to each child's process group until the group is gone."""
+    for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+        live = [c for c in children if c.proc is not None and
+                (c.proc.poll() is None or _group_alive(c.proc.pid))]
+        if not live:
+            return
+        for c in live:
+            _signal_group(c.proc, sig)
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            for c in live:
+                c.proc.poll()
+            if not any(c.proc.poll() is None or _group_alive(c.proc.pid) for c in live):
+                break
+            time.sleep(0.05)
+
+
+def _tail(path: Path, lines: int = 3) -> str:
+    """The log's ERROR/FATAL lines (else its last lines), for the JSON ``error``; see the log file."""
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    bad = [ln for ln in text if "ERROR" in ln or "FATAL" in ln or "Error" in ln]
+    return " | ".join((bad or text)[-lines:]) + f" (log: {path.name})"
+
+
+def run_scenario_processes(sim_argv: list[str], controllers: list[list[str]], logs_prefix: Path, *,
+                           domain_id: int, timeout_s: float, poll_s: float = 0.05) -> RunOutcome:
+    """Start the sim and the controllers, wait for the sim to finish the scenario (exit), stop all.
+
+    A controller that exits before the sim, a sim exiting non-zero, or the wall-time limit make the
+    run fail with the reason in ``error``. KeyboardInterrupt stops everything and is re-raised after
+    cleanup (``interrupted`` set on the outcome given to the caller through the exception args).
+    """
+    env = _env(domain_id)
+    sim = ChildSpec("sim", sim_argv, logs_prefix.with_name(logs_prefix.name + ".sim.log"))
+    ctls = [ChildSpec(f"controller {i + 1}", argv,
+                      logs_prefix.with_name(f"{logs_prefix.name}.ctl{i + 1}.log"))
+            for i, argv in enumerate(controllers)]
+    t0 = time.monotonic()
+    error: str | None = None
+    try:
+        _start(sim, env)
+        for c in ctls:
+            _start(c, env)
+        while True:
+            rc = sim.proc.poll()
+            if rc is not None:
+                if rc != 0:
+                    error = f"sim exited with code {rc}: {_tail(sim.log)}"
+                break
+            dead = [c for c in ctls if c.proc.poll() is not None]
+            if dead:
+                c = dead[0]
+                error = (f"{c.label} ({shlex.join(c.argv)}) exited with code {c.proc.returncode} before the "
+                         f"scenario ended: {_tail(c.log)}")
+                break
+            if time.monotonic() - t0 > timeout_s:
+                error = f"wall-time limit of {timeout_s:g} s reached before the scenario ended"
+                break
+            time.sleep(poll_s)
+    except KeyboardInterrupt:
+        stop([sim], grace_s=10.0)
+        stop(ctls, grace_s=3.0)
+        raise
+    except OSError as exc:
+        error = f"cannot start {exc.filename or 'a child process'}: {exc.strerror or exc}"
+    wall = time.monotonic() - t0
+    stop([sim], grace_s=10.0)
+    stop(ctls, grace_s=5.0)
+    src = sim.proc.returncode if sim.proc is not None else None
+    return RunOutcome(ok=error is None, error=error, wall_s=wall, sim_returncode=src, children=[sim, *ctls])

@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""A controller as a user would write it: plain rclpy + std_msgs, nothing from drillsim_ros.
+
+Subscribes /top_drive/torque, answers every message with one /top_drive/speed_setpoint:
+speed = 120 RPM - highpass(torque) / Z (a bare impedance-matching law, Z = 465 N m s/rad).
+
+    python test/user_controller.py [--crash-after N] [--pidfile FILE] [--ignore-sigint]
+"""
+
+import argparse
+import math
+import os
+import signal
+import sys
+
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+SPEED = 120.0 * 2.0 * math.pi / 60.0   # rad/s
+Z = 465.0                              # N m s/rad
+DT = 0.01                              # s, the sim's control period
+A = 1.0 / (1.0 + 2.0 * math.pi * 0.03 * DT)  # first-order high-pass at 0.03 Hz
+
+
+class UserController(Node):
+    def __init__(self, crash_after: int) -> None:
+        super().__init__("user_controller")
+        self.pub = self.create_publisher(Float64, "/top_drive/speed_setpoint", 10)
+        self.create_subscription(Float64, "/top_drive/torque", self.on_torque, 10)
+        self.crash_after = crash_after
+        self.n = 0
+        self.x_prev = None
+        self.y = 0.0
+
+    def on_torque(self, msg: Float64) -> None:
+        x = msg.data
+        if self.x_prev is None:
+            self.x_prev = x
+        self.y = A * (self.y + x - self.x_prev)
+        self.x_prev = x
+        self.pub.publish(Float64(data=max(SPEED - self.y / Z, 0.0)))
+        self.n += 1
+        if self.crash_after and self.n >= self.crash_after:
+            raise RuntimeError(f"user controller crashes on purpose after {self.n} messages")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--crash-after", type=int, default=0)
+    ap.add_argument("--pidfile", default="")
+    ap.add_argument("--ignore-sigint", action="store_true", help="a stubborn controller (SIGINT ignored)")
+    args = ap.parse_args()
+    if args.pidfile:
+        with open(args.pidfile, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+    rclpy.init()
+    if args.ignore_sigint:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    node = UserController(args.crash_after)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
