@@ -259,7 +259,7 @@ class _Walker:
         """Offset of the next plausible record after damage starting at ``start``, or None."""
         for m in _CANDIDATE.finditer(self.buf, start):
             p = m.start()
-            got = self.parse(p, tolerant_length=True)
+            got = self.parse(p, tolerant_length=False)  # bounded reads: no copy past a candidate's length
             if got is None or got[0] is None or not self.plausible(got[0]):
                 continue
             rec, claimed, parsed = got
