@@ -26,12 +26,16 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import sys
 import threading
 import time
 import tracemalloc
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # measure this tree, not an installed copy
+os.environ["PYTHONPATH"] = os.pathsep.join([sys.path[0], os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
 
 from drillsim_ros.model import Simulator, build_rom, kernel, load_string_config, rpm_to_rad_s
 from drillsim_ros.sweep import SweepSpec, run_map
@@ -192,7 +196,6 @@ def cli_split(repeats: int = 3) -> None:
     """The small job through ``python -m drillsim_ros stability_map`` as a user runs it."""
     import re
     import subprocess
-    import sys
     import tempfile
 
     def once(extra: list[str]) -> tuple[float, dict[str, float]]:
@@ -354,7 +357,6 @@ def sim_beside_sweep(publish_rate_hz: float, quiet_s: float = 10.0) -> None:
     """Start ``python -m drillsim_ros sim`` and read its diagnostics (achieved RTF, overruns,
     catch-up drops, lag) for ``quiet_s`` alone and then during a full paper map on both cores."""
     import subprocess
-    import sys
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if "ROS_DOMAIN_ID" not in os.environ:

@@ -191,3 +191,16 @@ def test_thread_executor_runs_at_lowered_priority(monkeypatch):
     assert m.executor == "threads" and len(seen) == 2
     assert all(p == min(19, mine + executors.WORKER_NICE) for p in seen), (seen, mine)
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
+
+
+def test_ctrl_c_stops_the_thread_executor_promptly():
+    """KeyboardInterrupt in the caller also stops the running units (not only the queued ones)."""
+    import _thread
+    import time
+
+    spec = SweepSpec(model="reversible", sim_time_s=3600.0, settle_time_s=3000.0)
+    threading.Timer(0.5, _thread.interrupt_main).start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_map(spec, np.full(2, 120.0), np.linspace(50, 250, 2), executor="threads", workers=2, chunk_size=1)
+    assert time.monotonic() - t0 < 10.0  # the units alone would run for minutes

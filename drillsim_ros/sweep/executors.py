@@ -192,7 +192,7 @@ def _execute(tasks: list[Task], collect: Callable[[object, ChunkResult], None], 
         with cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="sweep",
                                    initializer=_nice_this_thread, initargs=(nice,)) as pool:
             futs = {pool.submit(fn, *args, cancel=cancel.is_set): key for key, fn, args in tasks}
-            _drain(futs, collect, cancel, on_cancel=lambda: None)
+            _drain(futs, collect, cancel, on_cancel=cancel.set)  # e.g. Ctrl-C: running units stop too
         return "threads", workers
     import multiprocessing as mp
 
