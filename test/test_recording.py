@@ -858,3 +858,17 @@ def test_unexpected_writer_thread_failure_is_reported(tmp_path: Path):
     assert rec.messages_lost == 6
     with pytest.raises(RecordingError):
         rec.close()
+
+
+def test_backlog_overflow_is_an_error_but_the_file_is_finished(tmp_path: Path):
+    p = tmp_path / "slow.mcap"
+    rec = McapRecorder(p, flush_interval_s=60.0, chunk_size=1024, max_pending_bytes=1)
+    rec.add_topic("/a", "std_msgs/msg/Float64", STATE)
+    for i in range(2000):  # chunks are sealed faster than a 1-byte backlog allows
+        rec.write("/a", Float64(data=float(i)), i)
+    assert rec.error is not None and "backlog" in str(rec.error) and rec.messages_lost > 0
+    lost = rec.messages_lost
+    with pytest.raises(RecordingError, match=f"{lost} messages lost"):
+        rec.close()
+    kept = [m.data for *_, m in read_messages(p)]  # finished and readable
+    assert len(kept) == 2000 - lost and kept == sorted(kept)

@@ -249,7 +249,7 @@ class McapRecorder:
 
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
-        atexit.register(self.close)
+        atexit.register(self._close_at_exit)
 
     # ------------------------------------------------------------------ public API
     def add_topic(self, topic: str, msg_type: str, qos: QoSProfile | None = None,
@@ -426,14 +426,21 @@ class McapRecorder:
                     pass
             finally:
                 self._closed = True
-                atexit.unregister(self.close)
+                atexit.unregister(self._close_at_exit)
             if self._io_failed:
                 raise RecordingWriteError(
                     f"{self._error}; recover with: python -m drillsim_ros replay --recover "
                     f"{self.part_path} {self.path}") from self._error.__cause__
             if self._error is not None:
-                raise RecordingError(f"{self._error} ({self._dropped} messages lost; the file {self.path} "
-                                     "is complete otherwise)")
+                raise RecordingError(f"{self._error} ({self.messages_lost} messages lost; the file "
+                                     f"{self.path} is complete otherwise)")
+
+    def _close_at_exit(self) -> None:
+        """Finish a recording its owner forgot to close; a failure is one line on stderr, not a traceback."""
+        try:
+            self.close()
+        except RecordingError as exc:
+            print(f"drillsim_ros.recording: {exc}", file=sys.stderr)
 
     def __enter__(self) -> McapRecorder:
         return self
