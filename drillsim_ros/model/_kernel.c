@@ -22,6 +22,7 @@
 #include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <math.h>
 #include <string.h>
 
 #if !defined(__GNUC__)
@@ -638,6 +639,24 @@ static PyObject *ctx_advance(ContextObject *self, PyObject *const *args, Py_ssiz
     Py_RETURN_NONE;
 }
 
+/* reset_stats(): statistics of every point to the empty state (min +inf, max -inf, sums 0) */
+static PyObject *ctx_reset_stats(ContextObject *self, PyObject *noargs)
+{
+    (void)noargs;
+    if (!self->have_buffers) {
+        PyErr_SetString(PyExc_RuntimeError, "Context not initialised");
+        return NULL;
+    }
+    double *st = self->bstats.buf;
+    for (Py_ssize_t i = 0; i < self->P; i++, st += ST_SIZE) {
+        for (int k = 0; k < ST_SIZE; k++)
+            st[k] = 0.0;
+        st[ST_MIN_BIT_SPEED] = INFINITY;
+        st[ST_MAX_BIT_SPEED] = -INFINITY;
+    }
+    Py_RETURN_NONE;
+}
+
 static PyObject *ctx_get_c(ContextObject *self, void *closure)
 {
     (void)closure;
@@ -646,6 +665,7 @@ static PyObject *ctx_get_c(ContextObject *self, void *closure)
 
 static PyMethodDef ctx_methods[] = {
     {"set_law", (PyCFunction)ctx_set_law, METH_O, "set_law(packed): law parameters, layout LAW_*"},
+    {"reset_stats", (PyCFunction)ctx_reset_stats, METH_NOARGS, "reset_stats(): empty statistics, all points"},
     {"advance", (PyCFunction)(void (*)(void))ctx_advance, METH_FASTCALL,
      "advance(n_steps, scheme, tau, amax, rec, rec_every, nthreads): step every OK point"},
     {NULL, NULL, 0, NULL}};

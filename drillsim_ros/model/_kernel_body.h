@@ -80,6 +80,13 @@ static inline __attribute__((always_inline)) vd KFN(vexp_reduce)(vd x, vl *ni)
  * in two exact factors, so subnormal results are right too. */
 static inline __attribute__((always_inline)) vd KFN(vexp)(vd x)
 {
+    /* common case, every lane in [-708, 709] (not NaN): one scale factor, no clamps; the other
+     * path gives the same bits there (the scaling by 2^n is exact either way) */
+    if (VALL((x >= -708.0) & (x <= 709.0))) {
+        vl ni;
+        vd r = KFN(vexp_reduce)(x, &ni);
+        return (1.0 + KFN(vexpm1_red)(r)) * (vd)((ni + 1023) << 52);
+    }
     x = SEL(x < -746.0, VBCD(-746.0), x);
     x = SEL(x > 710.0, VBCD(710.0), x);
     vl ni;
@@ -146,13 +153,14 @@ static inline __attribute__((always_inline)) void KFN(law)(const double *p, int 
     if (p[LAW_B2] != 0.0) {
         vl pos = y > 0.0;
         vd ys = SEL(pos, y, VBCD(1.0));
+        vd rys = slope ? 1.0 / ys : VBCD(0.0);  /* off the log -> exp chain */
         vd ly = KFN(vlog)(ys);
         vd yb4 = KFN(vexp)(p[LAW_B4] * ly);
         vd b3yb5 = p[LAW_B3] * KFN(vexp)(p[LAW_B5] * ly);
         vd rden = 1.0 / (1.0 + b3yb5);
         frac = SEL(pos, p[LAW_B2] * yb4 * rden, VBCD(0.0));
         if (slope)  /* d frac / dy = frac (b4 - b5 b3 y^b5 / den) / y */
-            dfrac = SEL(pos, frac * (p[LAW_B4] - p[LAW_B5] * b3yb5 * rden) / ys, VBCD(0.0));
+            dfrac = SEL(pos, frac * (p[LAW_B4] - p[LAW_B5] * b3yb5 * rden) * rys, VBCD(0.0));
     }
     vd th = KFN(vtanh)(p[LAW_B1] * x);
     double ka = p[LAW_BETA2] * p[LAW_ACCEL_SCALE];

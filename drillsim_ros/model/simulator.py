@@ -106,6 +106,9 @@ class Simulator:
         self._s[:, kernel.S_ROCK_FACTOR] = 1.0
         self._status = np.zeros(self.n_points, dtype=np.int64)
         self._stats = np.zeros((self.n_points, kernel.ST_SIZE))
+        self._stats_zero = np.zeros((self.n_points, kernel.ST_SIZE))  # statistics after a reset
+        self._stats_zero[:, kernel.ST_MIN_BIT_SPEED] = np.inf
+        self._stats_zero[:, kernel.ST_MAX_BIT_SPEED] = -np.inf
         self._ctx = kernel.Context(*self._rom_arrays, romc, self.dt, self._q, self._v, self._s,
                                    self._status, self._stats)
         self.set_law(law)
@@ -180,10 +183,11 @@ class Simulator:
         return self.s[:, kernel.S_ROCK_FACTOR]
 
     def reset_stats(self, points: np.ndarray | None = None) -> None:
-        idx = slice(None) if points is None else np.asarray(points)
-        self.stats[idx] = 0.0
-        self.stats[idx, kernel.ST_MIN_BIT_SPEED] = np.inf
-        self.stats[idx, kernel.ST_MAX_BIT_SPEED] = -np.inf
+        if points is None:  # the node's per-chunk call: in C (a numpy copy costs ~0.5 us)
+            self._ctx.reset_stats()
+            return
+        idx = np.asarray(points)
+        self._stats[idx] = self._stats_zero[idx]
 
     # -- stepping --------------------------------------------------------------------------------
     def advance(self, steps: int, record_every: int = 0) -> Trace | None:
