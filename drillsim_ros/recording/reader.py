@@ -10,9 +10,13 @@
   indexed MCAP with a fresh rosbag2 metadata record, and report what was lost.
 
 Records are parsed by the ``mcap`` package (``mcap.records.*.read``, ``breakup_chunk`` with CRC
-validation, ``make_reader`` for the summary). Kept by hand, because ``StreamReader`` stops at the
-first bad record and skips unknown opcodes without a word: the walk that bounds every read to the
-file, checks each record's plausibility, and searches for the next valid record after damage.
+validation, ``make_reader`` for the summary and for files we did not write). Kept by hand:
+- the walk (``_Walker``), because ``StreamReader`` stops at the first bad record and skips unknown
+  opcodes without a word: it bounds every read to the file, checks each record's plausibility and
+  searches for the next valid record after damage;
+- the indexed log-time-ordered read (``_read_raw_chunked``), 4-6x faster than
+  ``SeekingReader.iter_messages`` (bench/bench_recording.py). The message layout it slices is
+  ``writer.MESSAGE_HEAD``, the one place it is written down.
 """
 
 from __future__ import annotations
@@ -54,18 +58,15 @@ from mcap.records import (
 from mcap.stream_reader import breakup_chunk
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding
-from mcap.writer import MCAP0_MAGIC
 from rclpy.serialization import deserialize_message
 
 from .errors import RecordingError
 from .schemas import message_class
+from .writer import MAGIC, MESSAGE_FIXED, MESSAGE_HEAD
 
-MAGIC = MCAP0_MAGIC
 # what the mcap package, zstandard and lz4 raise on damaged input (lz4.frame raises RuntimeError)
 DECODE_ERRORS: tuple[type[BaseException], ...] = (
     McapError, struct.error, ValueError, UnicodeDecodeError, zstandard.ZstdError, RuntimeError)
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish_time
-_MESSAGE_FIXED = 22
 
 
 @dataclass(frozen=True)
@@ -202,7 +203,7 @@ class _Walker:
         view = _View(self.buf, pos + 9, end)
         try:
             if op == Opcode.MESSAGE:
-                if ln < _MESSAGE_FIXED:
+                if ln < MESSAGE_FIXED:
                     return None
                 rec: McapRecord = Message.read(ReadDataStream(view), ln)
             else:
@@ -538,7 +539,7 @@ def _chunk_messages(fh: Any, ci: ChunkIndex, wanted: dict[int, ChannelInfo]
             pairs.append(np.frombuffer(body, dtype="<u8", count=n // 8, offset=6).reshape(-1, 2))
     else:
         rows, pos = [], 0
-        while pos + 9 + _MESSAGE_FIXED <= len(raw):
+        while pos + 9 + MESSAGE_FIXED <= len(raw):
             rop, rln = struct.unpack_from("<BQ", raw, pos)
             if rop == Opcode.MESSAGE:
                 cid, lt = struct.unpack_from("<H4xQ", raw, pos + 9)
@@ -551,10 +552,10 @@ def _chunk_messages(fh: Any, ci: ChunkIndex, wanted: dict[int, ChannelInfo]
         return
     allp = np.concatenate(pairs)
     order = np.lexsort((allp[:, 1], allp[:, 0]))
-    unpack = _MESSAGE_HEAD.unpack_from
+    unpack = MESSAGE_HEAD.unpack_from
     for off in allp[order, 1].tolist():
         _, rln, cid, seq, lt, pt = unpack(raw, off)
-        yield lt, cid, seq, pt, raw[off + 9 + _MESSAGE_FIXED:off + 9 + rln]
+        yield lt, cid, seq, pt, raw[off + 9 + MESSAGE_FIXED:off + 9 + rln]
 
 
 def breakup_data(chunk: Chunk) -> bytes:
