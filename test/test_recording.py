@@ -872,3 +872,13 @@ def test_backlog_overflow_is_an_error_but_the_file_is_finished(tmp_path: Path):
         rec.close()
     kept = [m.data for *_, m in read_messages(p)]  # finished and readable
     assert len(kept) == 2000 - lost and kept == sorted(kept)
+
+
+def test_undecodable_message_is_a_recording_error(tmp_path: Path):
+    p = tmp_path / "garbage.mcap"
+    rec = McapRecorder(p)
+    rec.add_topic("/js", "sensor_msgs/msg/JointState", STATE)
+    rec.write("/js", b"\x00\x01\x00\x00garbage", 5)  # raw bytes are stored as given
+    rec.close()
+    with pytest.raises(RecordingError, match="not a valid sensor_msgs/msg/JointState"):
+        list(read_messages(p))

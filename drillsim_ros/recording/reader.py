@@ -634,8 +634,8 @@ def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = N
     """``(topic, msg_type, log_time_ns, msg)`` with msg deserialised into its rclpy class.
 
     Works on complete files and on truncated ``.part`` files (their complete chunks). Raises
-    RecordingError for non-MCAP input or a topic that is not ROS 2 CDR (e.g. JSON messages),
-    ImportError if a recorded type is not installed.
+    RecordingError for non-MCAP input, a topic that is not ROS 2 CDR (e.g. JSON messages) or a
+    message whose bytes do not decode as its type; ImportError if a recorded type is not installed.
     """
     classes: dict[int, type] = {}
     for m in read_raw(path, topics):
@@ -647,7 +647,13 @@ def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = N
                     f"{path}: topic {ch.topic} holds {ch.message_encoding or 'unknown'}-encoded messages "
                     f"(schema encoding {ch.schema_encoding or 'none'}), not ROS 2 CDR")
             cls = classes[ch.id] = message_class(ch.msg_type)
-        yield ch.topic, ch.msg_type, m.log_time_ns, deserialize_message(m.data, cls)
+        try:
+            msg = deserialize_message(m.data, cls)
+        except RuntimeError as exc:  # rclpy's RMWError: bytes that are not a valid message of the type
+            t_s = m.log_time_ns / 1e9
+            raise RecordingError(f"{path}: message {m.sequence} on {ch.topic} (log time {t_s:.6f} s) "
+                                 f"is not a valid {ch.msg_type}: {exc}") from None
+        yield ch.topic, ch.msg_type, m.log_time_ns, msg
 
 
 # ------------------------------------------------------------------ recovery
