@@ -1,7 +1,13 @@
-"""Drill-string description (geometry, material, damping, ROM size) loaded from YAML.
+"""Drill-string description loaded from YAML: a continuous string (geometry, material, damping,
+ROM size; :class:`StringConfig`) or a lumped torsional rig (:class:`LumpedRigConfig`, ``type: lumped``).
 
-All quantities are SI. A :class:`StringConfig` is immutable and validated on construction, so a
-bad file fails with a message naming the field instead of producing a silently wrong model.
+All quantities are SI. Configs are immutable and validated on construction, so a bad file fails
+with a message naming the field instead of producing a silently wrong model.
+
+Both types carry the optional attributes ``law`` (a :class:`~drillsim_ros.model.laws.BitRockLaw`
+or None) and ``operating_point`` (``(speed_rad_s, wob_n)`` or None): a rig identified from data
+ships the bit/rock law and operating point it was identified with (None for the paper's string,
+whose law is chosen by the user).
 """
 
 from __future__ import annotations
@@ -9,14 +15,15 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-__all__ = ["ConfigError", "Material", "Section", "StringConfig", "TopDriveConfig", "config_dir",
-           "default_config_path", "load_string_config", "paper_string"]
+__all__ = ["ConfigError", "LumpedRigConfig", "Material", "RigConfig", "Section", "StringConfig",
+           "TopDriveConfig", "config_dir", "default_config_path", "law_from_mapping", "law_to_mapping",
+           "load_string_config", "paper_string"]
 
 
 class ConfigError(ValueError):
@@ -104,8 +111,11 @@ class StringConfig:
     default_damping_ratio: float = 0.020
     rom_modes: int = 10
     top_drive: TopDriveConfig = field(default_factory=TopDriveConfig)
+    law: Any = None                                   # BitRockLaw | None (contract "Rig configs")
+    operating_point: tuple[float, float] | None = None  # (speed_rad_s, wob_n)
 
     def __post_init__(self) -> None:
+        _check_law_and_point(self.law, self.operating_point)
         if not self.sections:
             raise ConfigError("at least one section is required")
         for z in (*self.damping_ratios, self.default_damping_ratio):
@@ -121,6 +131,12 @@ class StringConfig:
     @property
     def length_m(self) -> float:
         return sum(s.length_m for s in self.sections)
+
+    @property
+    def static_stiffness_nm_rad(self) -> float:
+        """Torsional stiffness top drive to bit at rest, 1 / sum L_i / (G I_p,i) [N m/rad]."""
+        g = self.material.shear_modulus_pa
+        return 1.0 / sum(s.length_m / (g * s.polar_moment_m4) for s in self.sections)
 
     def damping_ratio(self, mode_index: int) -> float:
         """Modal damping ratio of mode ``mode_index`` (0-based)."""
@@ -149,6 +165,7 @@ class StringConfig:
             raise ConfigError(f"section field missing: {exc.args[0]}") from None
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"bad section entry: {exc}") from None
+        law, point = _law_and_point(data)
         mat = data.get("material", {}) or {}
         damp = data.get("damping", {}) or {}
         td = data.get("top_drive", {}) or {}
@@ -160,9 +177,190 @@ class StringConfig:
                 default_damping_ratio=float(damp.get("default_ratio", 0.02)),
                 rom_modes=int(data.get("rom_modes", 10)),
                 top_drive=TopDriveConfig(**{k: float(v) for k, v in td.items()}),
+                law=law, operating_point=point,
             )
         except TypeError as exc:  # unknown keyword in material/top_drive
             raise ConfigError(str(exc)) from None
+
+
+_LAW_CLASSES = ("eq11", "eq12", "eq12+eq13")
+
+
+def law_from_mapping(data: Mapping[str, Any]) -> Any:
+    """A :class:`BitRockLaw` from a ``law:`` mapping: ``model`` (``eq11``, ``eq12`` or
+    ``eq12+eq13``) plus any law field (b0..b5, beta1, beta2, wob_ref_n, speed_scale, accel_scale)."""
+    from . import laws
+
+    if not isinstance(data, Mapping):
+        raise ConfigError("law must be a mapping with 'model' and the law's parameters")
+    kw = dict(data)
+    model = str(kw.pop("model", "eq11"))
+    cls = {"eq11": laws.ReversibleLaw, "eq12": laws.FlexibleLaw, "eq12+eq13": laws.HystereticLaw}.get(model)
+    if cls is None:
+        raise ConfigError(f"law.model must be one of {list(_LAW_CLASSES)}, got {model!r}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(kw) - known)
+    if unknown:
+        raise ConfigError(f"law: unknown field(s) {unknown}; known: {sorted(known)}")
+    try:
+        return cls(**{k: float(v) for k, v in kw.items()})
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"law: {exc}") from None
+
+
+def law_to_mapping(law: Any) -> dict[str, Any]:
+    """Inverse of :func:`law_from_mapping` (every field written, so the file is self-contained)."""
+    out: dict[str, Any] = {"model": law.name}
+    out.update({f.name: float(getattr(law, f.name)) for f in fields(law)})
+    return out
+
+
+def _law_and_point(data: Mapping[str, Any]) -> tuple[Any, tuple[float, float] | None]:
+    law = law_from_mapping(data["law"]) if data.get("law") is not None else None
+    op = data.get("operating_point")
+    point = None
+    if op is not None:
+        if not isinstance(op, Mapping) or set(op) != {"speed_rad_s", "wob_n"}:
+            raise ConfigError("operating_point must be a mapping {speed_rad_s: x, wob_n: y}")
+        point = (_positive("operating_point.speed_rad_s", op["speed_rad_s"]),
+                 _positive("operating_point.wob_n", op["wob_n"]))
+    return law, point
+
+
+def _check_law_and_point(law: Any, point: Any) -> None:
+    from .laws import BitRockLaw
+
+    if law is not None and not isinstance(law, BitRockLaw):
+        raise ConfigError(f"law must be a BitRockLaw or None, got {type(law).__name__}")
+    if point is not None:
+        if len(point) != 2:
+            raise ConfigError("operating_point must be (speed_rad_s, wob_n)")
+        _positive("operating_point.speed_rad_s", point[0])
+        _positive("operating_point.wob_n", point[1])
+
+
+@dataclass(frozen=True)
+class LumpedRigConfig:
+    """Lumped torsional rig: a chain top drive -(k_1, c_1)- J_1 -(k_2, c_2)- ... J_n (bit).
+
+    ``inertias_kg_m2`` (n,), ``stiffnesses_nm_rad`` (n,) and ``dampings_nm_s_rad`` (n,) are listed
+    from the top drive down; spring/dashpot i connects inertia i-1 (0 = the top drive) to inertia i,
+    and the bit is the last inertia. For n = 1 the rotating-frame equation (u = theta_bit -
+    theta_top) is J u'' + c u' + k u = -J Omega' - T_bit, one mode with omega^2 = k/J and
+    2 zeta omega = c/J. ``law``/``operating_point`` as in :class:`StringConfig`;
+    ``identification`` is free-form provenance (how the numbers were obtained), not used by the model.
+    """
+
+    inertias_kg_m2: tuple[float, ...]
+    stiffnesses_nm_rad: tuple[float, ...]
+    dampings_nm_s_rad: tuple[float, ...]
+    top_drive: TopDriveConfig = field(default_factory=TopDriveConfig)
+    law: Any = None
+    operating_point: tuple[float, float] | None = None
+    name: str = "lumped_rig"
+    identification: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.inertias_kg_m2)
+        if not 1 <= n <= 4:
+            raise ConfigError(f"a lumped rig needs 1 to 4 inertias, got {n}")
+        if len(self.stiffnesses_nm_rad) != n or len(self.dampings_nm_s_rad) != n:
+            raise ConfigError("lumped rig: inertias_kg_m2, stiffnesses_nm_rad and dampings_nm_s_rad "
+                              f"need the same length ({n}), got {len(self.stiffnesses_nm_rad)} and "
+                              f"{len(self.dampings_nm_s_rad)}")
+        for i in range(n):
+            _positive(f"inertias_kg_m2[{i}]", self.inertias_kg_m2[i])
+            _positive(f"stiffnesses_nm_rad[{i}]", self.stiffnesses_nm_rad[i])
+            c = float(self.dampings_nm_s_rad[i])
+            if not (math.isfinite(c) and c >= 0.0):
+                raise ConfigError(f"dampings_nm_s_rad[{i}] must be finite and >= 0, got {c}")
+        _check_law_and_point(self.law, self.operating_point)
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.inertias_kg_m2)
+
+    @property
+    def rom_modes(self) -> int:
+        """All modes of a lumped rig are kept (n_dof)."""
+        return self.n_dof
+
+    @property
+    def total_inertia_kg_m2(self) -> float:
+        return float(sum(self.inertias_kg_m2))
+
+    @property
+    def static_stiffness_nm_rad(self) -> float:
+        """Series stiffness top drive to bit [N m/rad]."""
+        return 1.0 / sum(1.0 / k for k in self.stiffnesses_nm_rad)
+
+    def matrices(self) -> tuple[Any, Any, Any]:
+        """(M, C, K), each (n, n), of the rotating-frame chain M u'' + C u' + K u = -M 1 Omega' - e_n T."""
+        import numpy as np
+
+        n = self.n_dof
+        m = np.diag(np.asarray(self.inertias_kg_m2, float))
+        k = np.zeros((n, n))
+        c = np.zeros((n, n))
+        for i, (ki, ci) in enumerate(zip(self.stiffnesses_nm_rad, self.dampings_nm_s_rad)):
+            # element i joins inertia i-1 (the top drive when i = 0, fixed in the rotating frame) to i
+            for mat, val in ((k, ki), (c, ci)):
+                mat[i, i] += val
+                if i > 0:
+                    mat[i - 1, i - 1] += val
+                    mat[i - 1, i] -= val
+                    mat[i, i - 1] -= val
+        return m, c, k
+
+    def with_(self, **changes: Any) -> LumpedRigConfig:
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> LumpedRigConfig:
+        if not isinstance(data, Mapping):
+            raise ConfigError("rig config must be a mapping")
+        law, point = _law_and_point(data)
+        td = data.get("top_drive", {}) or {}
+        try:
+            def vec(key: str) -> tuple[float, ...]:
+                v = data[key]
+                v = v if isinstance(v, (list, tuple)) else [v]
+                return tuple(float(x) for x in v)
+
+            return cls(
+                inertias_kg_m2=vec("inertias_kg_m2"), stiffnesses_nm_rad=vec("stiffnesses_nm_rad"),
+                dampings_nm_s_rad=vec("dampings_nm_s_rad"),
+                top_drive=TopDriveConfig(**{k: float(v) for k, v in td.items()}),
+                law=law, operating_point=point, name=str(data.get("name", "lumped_rig")),
+                identification=data.get("identification"))
+        except KeyError as exc:
+            raise ConfigError(f"lumped rig: field missing: {exc.args[0]}") from None
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"lumped rig: {exc}") from None
+
+    def to_mapping(self) -> dict[str, Any]:
+        """YAML-ready mapping (inverse of :meth:`from_mapping`)."""
+        out: dict[str, Any] = {
+            "type": "lumped", "name": self.name,
+            "inertias_kg_m2": [float(x) for x in self.inertias_kg_m2],
+            "stiffnesses_nm_rad": [float(x) for x in self.stiffnesses_nm_rad],
+            "dampings_nm_s_rad": [float(x) for x in self.dampings_nm_s_rad],
+            "top_drive": {"time_constant_s": float(self.top_drive.time_constant_s),
+                          "max_acceleration_rad_s2": float(self.top_drive.max_acceleration_rad_s2)},
+        }
+        if self.law is not None:
+            out["law"] = law_to_mapping(self.law)
+        if self.operating_point is not None:
+            out["operating_point"] = {"speed_rad_s": float(self.operating_point[0]),
+                                      "wob_n": float(self.operating_point[1])}
+        if self.identification is not None:
+            out["identification"] = dict(self.identification)
+        return out
+
+
+RigConfig = StringConfig | LumpedRigConfig
 
 
 def config_dir() -> Path:
@@ -189,8 +387,12 @@ def default_config_path() -> Path:
     return config_dir() / "paper_string.yaml"
 
 
-def load_string_config(path: str | Path | None = None) -> StringConfig:
-    """Load a :class:`StringConfig` from YAML; ``None`` loads the paper's string."""
+def load_string_config(path: str | Path | None = None) -> StringConfig | LumpedRigConfig:
+    """Load a string or rig config from YAML; ``None`` loads the paper's string.
+
+    ``type: lumped`` gives a :class:`LumpedRigConfig`; no ``type`` (or ``type: string``) a
+    :class:`StringConfig`.
+    """
     p = Path(path) if path else default_config_path()
     try:
         data = yaml.safe_load(p.read_text())
@@ -198,7 +400,17 @@ def load_string_config(path: str | Path | None = None) -> StringConfig:
         raise ConfigError(f"cannot read string config {p}: {exc.strerror}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{p}: invalid YAML: {exc}") from None
-    return StringConfig.from_mapping(data)
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{p}: a string config must be a YAML mapping")
+    kind = str(data.get("type", "string"))
+    try:
+        if kind == "lumped":
+            return LumpedRigConfig.from_mapping(data)
+        if kind == "string":
+            return StringConfig.from_mapping(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    raise ConfigError(f"{p}: type must be 'string' or 'lumped', got {kind!r}")
 
 
 def paper_string() -> StringConfig:

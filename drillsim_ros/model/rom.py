@@ -8,6 +8,12 @@ so Eq. 9 gains the inertial load -Phi^T [M] 1 Omega' :
 
 Bit speed is Omega + phi_bit . q'; surface torque (torque in the top element, what a rig measures)
 is -k_1 (phi_top . q), with a static (mode-acceleration) correction for the truncated modes.
+
+A lumped rig (:class:`~drillsim_ros.model.config.LumpedRigConfig`) gives the same form from its
+chain matrices: all n modes are kept, so the static corrections vanish; phi_top is the mode at the
+first inertia and k_1 the top spring. For one inertia, phi = 1/sqrt(J), omega^2 = k/J,
+2 zeta omega = c/J and r = sqrt(J). For n > 1 the chain's dashpots are in general not modal
+(C is not proportional); the ROM keeps the diagonal of Phi^T C Phi (stated in ``damping_note``).
 """
 
 from __future__ import annotations
@@ -15,11 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
-from .config import StringConfig
+from .config import LumpedRigConfig, StringConfig
 from .fe import FEModel, assemble, normal_modes
 
-__all__ = ["ReducedOrderModel", "build_rom"]
+__all__ = ["ReducedOrderModel", "build_lumped_rom", "build_rom"]
 
 
 @dataclass(frozen=True)
@@ -43,6 +50,7 @@ class ReducedOrderModel:
     surface_static_t: float
     surface_static_w: float
     total_inertia_kg_m2: float
+    damping_note: str = ""
 
     @property
     def n_modes(self) -> int:
@@ -67,9 +75,43 @@ class ReducedOrderModel:
         return -self.top_element_stiffness * twist
 
 
-def build_rom(cfg: StringConfig, n_modes: int | None = None,
+def build_lumped_rom(cfg: LumpedRigConfig) -> ReducedOrderModel:
+    """Modal model of a lumped chain (all modes): M u'' + C u' + K u = -M 1 Omega' - e_bit T."""
+    mass, damp, stiff = cfg.matrices()
+    lam, phi = scipy.linalg.eigh(stiff, mass)            # mass-normalised: Phi^T M Phi = I
+    phi = phi * np.where(phi[-1] < 0.0, -1.0, 1.0)       # bit entry positive (convention)
+    omega = np.sqrt(lam)
+    modal_c = phi.T @ damp @ phi
+    d = np.diag(modal_c).copy()
+    off = modal_c - np.diag(d)
+    note = ""
+    if cfg.n_dof > 1:
+        rel = float(np.max(np.abs(off)) / max(float(np.max(np.abs(d))), 1e-300))
+        note = (f"non-proportional damping: off-diagonal modal damping dropped "
+                f"(max |off-diagonal| / max diagonal = {rel:.3g})")
+    ones = np.ones(cfg.n_dof)
+    rigid = phi.T @ mass @ ones
+    kinv = np.linalg.inv(stiff)
+    static_t = kinv[0, -1] - np.sum(phi[0] * phi[-1] / omega**2)          # 0 up to round-off
+    static_w = (kinv @ mass @ ones)[0] - np.sum(phi[0] * rigid / omega**2)  # 0 up to round-off
+    return ReducedOrderModel(
+        natural_frequencies_rad_s=omega, damping_ratios=d / (2.0 * omega), stiffness=omega**2,
+        damping=d, phi_bit=phi[-1].copy(), phi_top=phi[0].copy(), rigid_load=rigid,
+        top_element_stiffness=float(cfg.stiffnesses_nm_rad[0]),
+        surface_static_t=float(static_t), surface_static_w=float(static_w),
+        total_inertia_kg_m2=cfg.total_inertia_kg_m2, damping_note=note)
+
+
+def build_rom(cfg: StringConfig | LumpedRigConfig, n_modes: int | None = None,
               fe: FEModel | None = None) -> ReducedOrderModel:
-    """Project the FE model of ``cfg`` on its first ``n_modes`` (default ``cfg.rom_modes``) modes."""
+    """Project the FE model of ``cfg`` on its first ``n_modes`` (default ``cfg.rom_modes``) modes.
+
+    A :class:`LumpedRigConfig` keeps all its modes (``n_modes`` must be None or n_dof).
+    """
+    if isinstance(cfg, LumpedRigConfig):
+        if n_modes not in (None, cfg.n_dof):
+            raise ValueError(f"a lumped rig keeps all its {cfg.n_dof} mode(s), got n_modes={n_modes}")
+        return build_lumped_rom(cfg)
     fe = fe or assemble(cfg)
     m = int(n_modes or cfg.rom_modes)
     if not 1 <= m <= fe.n_dof:

@@ -1,0 +1,705 @@
+"""Identify a lumped torsional rig model from a measured record, and validate it by simulation.
+
+For records of rigs the configured string does not describe (e.g. the UFRJ lab rig), the rig
+itself is identified from the record. Inputs are the measured motor/top speed (the drive is not
+a stiff speed source, so its MEASURED speed is the model's input), bit speed, bit torque and WOB.
+
+Model (chain top drive -(k_1, c_1)- J_1 [-(k_2, c_2)- J_2], bit = last inertia):
+
+    1 DOF:  J w_bit' = k (theta_top - theta_bit) + c (w_top - w_bit) - T_bit
+    2 DOF:  J_1 theta_1'' = k_1 (theta_top - theta_1) + c_1 (w_top - w_1)
+                            - k_2 (theta_1 - theta_bit) - c_2 (w_1 - w_bit)
+            J_2 w_bit'    = k_2 (theta_1 - theta_bit) + c_2 (w_1 - w_bit) - T_bit
+
+Identification (equation error on the bit torque, :func:`identify_rig`):
+- signals smoothed and differentiated by a Savitzky-Golay filter (cubic, ``smoothing_s`` wide),
+  then taken at ``rate_hz``; the twist theta_top - theta_bit is integrated from the speed
+  difference; its unknown initial value and the drift of integrated speeds are absorbed by one
+  torque offset per ``window_s`` window (a nuisance parameter, also fitted on held-out windows);
+- 1 DOF is linear least squares in (J, k, c); 2 DOF is variable projection: (J_1, k_1, c_1, k_2,
+  c_2) nonlinear (scipy ``least_squares``), the unmeasured twist theta_1 - theta_bit is the
+  response of the intermediate inertia's linear equation to the measured twist and bit
+  acceleration (a linear filter, ``scipy.signal.lfilter``), J_2 and the offsets linear;
+- criterion: held-out RMSE of the predicted bit torque on ``n_folds`` time-blocked folds. The
+  2-DOF model is selected only if it lowers the mean held-out RMSE by more than ``MIN_GAIN_2DOF``
+  and in at least n_folds - 1 folds, with no parameter at a bound. ``ok`` needs the selected
+  model's held-out R^2 >= ``MIN_R2`` (R^2 about each window's mean: offsets earn nothing), and a
+  validation simulation that stays finite and sticks-and-slips.
+
+Validation (:func:`validate_rig`) runs the identified rig in the project's one kernel
+(``Simulator``) with the top drive following the (smoothed) measured motor speed exactly
+(``TopDriveConfig(time_constant_s=0, max_acceleration_rad_s2=1e7)``, a setpoint per sample) and
+the measured WOB, once with a fitted Eq. 11 law (baseline) and once with a fitted Eq. 12 + 13 law
+(extended), and compares simulated with measured bit speed: pointwise RMSE of the 10-Hz low-passed
+bit speed (the cut-off of the rig authors' calibration script), stick-slip frequency, SS, stick
+fraction, mean slip peak, over the record after a warm-up and on the authors' calibration window
+37-41 s. The laws are fitted on the measured torque vs bit speed (and acceleration) of the slip
+samples (static fit, b0 linear).
+
+Functions for the diagnosis report (helper DIAG):
+- ``identify_rig(time_s, surface_speed_rad_s, bit_speed_rad_s, bit_torque_nm, wob_n, validate=True)
+  -> IdentifiedRig`` (``ok, reason, n_dof, params, fit, config, candidates, laws, validation``;
+  ``to_yaml(path)`` writes a config ``python -m drillsim_ros sim -p string_config:=...`` loads);
+- ``fit_rig_laws(...) -> {"baseline": ReversibleLaw, "extended": HystereticLaw}``;
+- ``simulate_rig(cfg, law, time_s, surface_speed_rad_s, wob_n) -> SimRun`` (bit speed, bit torque,
+  top speed at the record's samples, shape (n,); ``ok``);
+- ``validate_rig(cfg, laws, time_s, surface_speed_rad_s, bit_speed_rad_s, wob_n) -> dict``;
+- ``rig_report_section(rig) -> str`` (markdown) and ``plot_rig_validation(rig, path)`` (PNG:
+  simulated vs measured bit speed, baseline and extended, on the 37-41 s window and a zoom).
+``python -m drillsim_ros.diagnosis.rig_id CSV --out config/ufrj_lab_rig.yaml`` regenerates the
+lab-rig config from the record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.optimize import least_squares
+from scipy.signal import bilinear, butter, lfilter, savgol_filter, sosfiltfilt
+
+from drillsim_ros.model import Simulator, build_rom
+from drillsim_ros.model.analysis import severity, stick_slip_frequency
+from drillsim_ros.model.config import LumpedRigConfig, TopDriveConfig
+from drillsim_ros.model.laws import PAPER, BitRockLaw, HystereticLaw, ReversibleLaw
+
+__all__ = ["IdentifiedRig", "SimRun", "fit_rig_laws", "identify_rig", "plot_rig_validation", "prepare",
+           "rig_report_section", "simulate_rig", "validate_rig"]
+
+MIN_R2 = 0.7            # held-out R^2 of the bit-torque equation needed to call the rig identified
+MIN_GAIN_2DOF = 0.05    # relative held-out RMSE reduction a second DOF must bring
+STICK_SPEED_RAD_S = 0.5  # |w_bit| below this: stick (the brief's definition for this record)
+LOWPASS_HZ = 10.0        # bit-speed comparison cut-off (the rig authors' calibration script)
+DT_SIM_S = 5e-4
+WARMUP_S = 1.0           # simulated start-up discarded before comparing (>> 1/(zeta omega))
+ANCHOR_WINDOW_S = (37.0, 41.0)  # Lobo et al. (2020) calibration window on the UFRJ record
+_LOG_LO, _LOG_HI = -14.0, 9.0   # bounds of log-parameters (SI) for the 2-DOF fit
+
+
+# ------------------------------------------------------------------------------------------------
+# data preparation
+@dataclass(frozen=True)
+class RigData:
+    """Signals at the analysis rate, shape (n,): SI. ``window`` (n,) int: offset window index."""
+
+    time_s: np.ndarray
+    omega_top: np.ndarray
+    omega_bit: np.ndarray
+    accel_bit: np.ndarray
+    twist: np.ndarray        # integral of (w_top - w_bit) [rad], arbitrary start
+    torque: np.ndarray
+    wob: np.ndarray
+    window: np.ndarray
+    dt: float
+    smoothing_samples: int   # SG window at the record rate
+
+    @property
+    def n_windows(self) -> int:
+        return int(self.window.max()) + 1
+
+
+def _sg_window(rate_hz: float, smoothing_s: float) -> int:
+    w = max(5, round(smoothing_s * rate_hz))
+    return w + 1 if w % 2 == 0 else w
+
+
+def prepare(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray,
+            bit_torque_nm: np.ndarray, wob_n: np.ndarray, *, smoothing_s: float = 0.05,
+            rate_hz: float = 200.0, window_s: float = 2.0) -> RigData:
+    """Smooth, differentiate, integrate the twist and decimate to ``rate_hz`` (see module doc)."""
+    t = np.asarray(time_s, float)
+    arrays = [np.asarray(a, float) for a in (surface_speed_rad_s, bit_speed_rad_s, bit_torque_nm, wob_n)]
+    if any(a.shape != t.shape for a in arrays) or t.ndim != 1:
+        raise ValueError("time_s, surface/bit speed, torque and WOB must be 1-D arrays of one length")
+    if not all(np.all(np.isfinite(a)) for a in (t, *arrays)):
+        raise ValueError("the record has non-finite values")
+    dt0 = float(np.median(np.diff(t)))
+    if not dt0 > 0 or np.max(np.abs(np.diff(t) - dt0)) > 0.01 * dt0:
+        raise ValueError("rig identification needs uniformly sampled time_s")
+    win = _sg_window(1.0 / dt0, smoothing_s)
+    if t.size < 20 * win:
+        raise ValueError(f"record too short for identification ({t.size} samples)")
+    wt, wb, tq, wob = (savgol_filter(a, win, 3) for a in arrays)
+    ab = savgol_filter(arrays[1], win, 3, deriv=1, delta=dt0)
+    twist = np.concatenate(([0.0], np.cumsum(0.5 * (wt[1:] + wt[:-1] - wb[1:] - wb[:-1])) * dt0))
+    step = max(1, round(1.0 / (rate_hz * dt0)))
+    sl = slice(0, None, step)
+    dt = dt0 * step
+    n = t[sl].size
+    per = max(1, round(window_s / dt))
+    window = np.minimum(np.arange(n) // per, max(0, n // per - 1))  # last partial window merged
+    return RigData(t[sl], wt[sl], wb[sl], ab[sl], twist[sl] - twist[sl].mean(), tq[sl], wob[sl],
+                   window, dt, win)
+
+
+# ------------------------------------------------------------------------------------------------
+# equation-error fits
+def _demean(x: np.ndarray, window: np.ndarray, nw: int, rows: np.ndarray) -> np.ndarray:
+    """x minus its mean over each window, computed on ``rows`` only (x: (n,) or (n, p))."""
+    x = x[rows]
+    w = window[rows]
+    cnt = np.bincount(w, minlength=nw).astype(float)
+    cnt[cnt == 0] = 1.0
+    if x.ndim == 1:
+        return x - (np.bincount(w, x, minlength=nw) / cnt)[w]
+    return x - np.stack([np.bincount(w, x[:, j], minlength=nw) / cnt for j in range(x.shape[1])], 1)[w]
+
+
+def _twist_1(d: RigData, j1: float, k1: float, c1: float, k2: float,
+             c2: float) -> tuple[np.ndarray, np.ndarray]:
+    """2 DOF: twist u = theta_1 - theta_bit and its rate from the intermediate inertia's equation,
+    (J_1 s^2 + (c_1 + c_2) s + k_1 + k_2) U = (c_1 s + k_1) D - J_1 A_bit, D the measured twist."""
+    den = [j1, c1 + c2, k1 + k2]
+    out = np.zeros(d.twist.size)
+    for num, x in (([c1, k1], d.twist), ([-j1], d.accel_bit)):
+        b, a = bilinear(num, den, fs=1.0 / d.dt)  # Tustin
+        out += lfilter(b, a, x)
+    du = np.gradient(out, d.dt)
+    return out, du
+
+
+def _columns(d: RigData, n_dof: int, nl: np.ndarray | None) -> tuple[np.ndarray, dict[str, float]]:
+    """Regressor matrix X (n, 3) so that T = X @ lin (+ window offsets), and the nonlinear params."""
+    if n_dof == 1:
+        return np.column_stack([-d.accel_bit, d.twist, d.omega_top - d.omega_bit]), {}
+    j1, k1, c1, k2, c2 = np.exp(nl)
+    u, du = _twist_1(d, j1, k1, c1, k2, c2)
+    # T = k2 u + c2 u' - J2 a_bit: one linear parameter (J2) and a fixed part
+    return np.column_stack([-d.accel_bit, k2 * u + c2 * du]), dict(J1=j1, k1=k1, c1=c1, k2=k2, c2=c2)
+
+
+@dataclass
+class _Fit:
+    n_dof: int
+    lin: np.ndarray
+    nl: np.ndarray | None
+    params: dict[str, float]
+    at_bound: list[str]
+
+
+def _fit(d: RigData, n_dof: int, rows: np.ndarray, nl0: list[np.ndarray] | None = None,
+         j2_min: float = 0.0, max_nfev: int = 60) -> _Fit:
+    nw = d.n_windows
+    y = _demean(d.torque, d.window, nw, rows)
+    if n_dof == 1:
+        x, _ = _columns(d, 1, None)
+        lin = np.linalg.lstsq(_demean(x, d.window, nw, rows), y, rcond=None)[0]
+        return _Fit(1, lin, None, {"J": lin[0], "k": lin[1], "c": lin[2]}, [])
+    skip = rows[rows > round(1.0 / d.dt)] if rows.size else rows  # filter start-up transient
+
+    def resid(nl: np.ndarray) -> np.ndarray:
+        x, _ = _columns(d, 2, nl)
+        xs = _demean(x, d.window, nw, skip)
+        ys = _demean(d.torque - x[:, 1], d.window, nw, skip)
+        j2 = max(float(np.dot(xs[:, 0], ys) / np.dot(xs[:, 0], xs[:, 0])), j2_min)  # J2 >= j2_min
+        return ys - j2 * xs[:, 0]
+
+    best = None
+    for x0 in nl0 or []:
+        r = least_squares(resid, np.clip(x0, _LOG_LO + 1, _LOG_HI - 1), bounds=(_LOG_LO, _LOG_HI),
+                          x_scale=1.0, max_nfev=max_nfev)
+        if best is None or r.cost < best.cost:
+            best = r
+    x, p = _columns(d, 2, best.x)
+    xs = _demean(x, d.window, nw, skip)
+    ys = _demean(d.torque - x[:, 1], d.window, nw, skip)
+    j2_free = float(np.dot(xs[:, 0], ys) / np.dot(xs[:, 0], xs[:, 0]))
+    j2 = max(j2_free, j2_min)
+    names = ["J1", "k1", "c1", "k2", "c2"]
+    at = [nm for nm, v in zip(names, best.x) if min(v - _LOG_LO, _LOG_HI - v) < 0.05]
+    if j2_free <= j2_min:
+        at.append(f"J2 (held at its lower bound {j2_min:.3g} kg m^2; unconstrained {j2_free:.3g})")
+    return _Fit(2, np.array([j2, 1.0]), best.x, {**p, "J2": j2}, at)
+
+
+def _predict_heldout(d: RigData, f: _Fit, rows: np.ndarray) -> np.ndarray:
+    """Residual of the torque on ``rows`` with each window's offset fitted there (nuisance)."""
+    x, _ = _columns(d, f.n_dof, f.nl)
+    pred = x @ f.lin
+    return _demean(d.torque - pred, d.window, d.n_windows, rows)
+
+
+def _initial_2dof(one: dict[str, float]) -> list[np.ndarray]:
+    """Starts for the 2-DOF fit around the 1-DOF rig: a stiff or a soft upper spring, light or
+    heavy intermediate inertia."""
+    j, k, c = (max(one[n], 1e-9) for n in ("J", "k", "c"))
+    starts = []
+    for stiff, share in ((0.5, 1.0), (3.0, 0.5), (10.0, 0.2)):
+        k1 = k * (1.0 + stiff)
+        k2 = k * (1.0 + 1.0 / stiff)  # series stiffness = k
+        starts.append(np.log([share * j, k1, c, k2, c]))
+    return starts
+
+
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class IdentifiedRig:
+    """Result of :func:`identify_rig` (all numbers SI; parameter names carry units)."""
+
+    ok: bool
+    reason: str
+    n_dof: int
+    params: dict[str, float]
+    fit: dict[str, Any]
+    config: LumpedRigConfig | None
+    candidates: list[dict[str, Any]] = field(default_factory=list)
+    laws: dict[str, BitRockLaw] = field(default_factory=dict)
+    validation: dict[str, Any] | None = None
+    traces: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def to_yaml(self, path: str | Path, source: str = "") -> Path:
+        """Write the rig config (loadable by ``load_string_config``); refuses when not ``ok``."""
+        if self.config is None:
+            raise ValueError(f"no rig config to write: {self.reason}")
+        m = self.config.to_mapping()
+        head = ("# Lumped torsional rig identified from a measured record by\n"
+                "# drillsim_ros.diagnosis.rig_id (generated file: do not edit, regenerate).\n")
+        if source:
+            head += f"# Source record: {source}\n"
+        head += f"# {self.reason}\n"
+        p = Path(path)
+        p.write_text(head + yaml.safe_dump(m, sort_keys=False, default_flow_style=None))
+        return p
+
+
+def _rig_params(f: _Fit) -> dict[str, float]:
+    if f.n_dof == 1:
+        j, k, c = f.params["J"], f.params["k"], f.params["c"]
+        wn = math.sqrt(k / j) if j > 0 and k > 0 else math.nan
+        return {"J_kg_m2": j, "k_nm_rad": k, "c_nm_s_rad": c, "natural_frequency_hz": wn / (2 * math.pi),
+                "damping_ratio": c / (2.0 * math.sqrt(k * j)) if j > 0 and k > 0 else math.nan}
+    p = f.params
+    out = {"J1_kg_m2": p["J1"], "k1_nm_rad": p["k1"], "c1_nm_s_rad": p["c1"],
+           "J2_kg_m2": p["J2"], "k2_nm_rad": p["k2"], "c2_nm_s_rad": p["c2"]}
+    if p["J2"] > 0:
+        rom = build_rom(_config_of(f))
+        for i, (fh, z) in enumerate(zip(rom.natural_frequencies_hz, rom.damping_ratios)):
+            out[f"natural_frequency_{i + 1}_hz"] = float(fh)
+            out[f"damping_ratio_{i + 1}"] = float(z)
+        out["natural_frequency_hz"] = out["natural_frequency_1_hz"]
+        out["damping_ratio"] = out["damping_ratio_1"]
+    out["static_stiffness_nm_rad"] = 1.0 / (1.0 / p["k1"] + 1.0 / p["k2"])
+    return out
+
+
+# Top drive written to the config for live use (setpoint -> speed). NOT identified: the record has
+# no setpoint channel, and the kernel's drive is kinematic (it ignores the string torque), so it
+# cannot carry this rig's load-dependent motor speed; validation prescribes the measured speed.
+LIVE_TOP_DRIVE = TopDriveConfig(time_constant_s=0.05, max_acceleration_rad_s2=100.0)
+
+
+def _config_of(f: _Fit, **kw: Any) -> LumpedRigConfig:
+    td = LIVE_TOP_DRIVE
+    if f.n_dof == 1:
+        return LumpedRigConfig((f.params["J"],), (f.params["k"],), (max(f.params["c"], 0.0),),
+                               top_drive=td, **kw)
+    p = f.params
+    return LumpedRigConfig((p["J1"], p["J2"]), (p["k1"], p["k2"]), (p["c1"], p["c2"]), top_drive=td, **kw)
+
+
+def _physical(f: _Fit) -> str:
+    """'' if every parameter is physical (positive inertias/stiffnesses, c >= 0, zeta < 1), else why."""
+    bad = [f"{k} = {v:.3g}" for k, v in f.params.items()
+           if not (math.isfinite(v) and v > (0 if k[0] in "Jk" else -1e-12))]
+    if bad:
+        return "unphysical parameters: " + ", ".join(bad)
+    if f.at_bound:
+        return "parameters at a bound: " + ", ".join(f.at_bound)
+    return ""
+
+
+def identify_rig(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray,
+                 bit_torque_nm: np.ndarray, wob_n: np.ndarray, *, n_folds: int = 5,
+                 smoothing_s: float = 0.05, rate_hz: float = 200.0, window_s: float = 2.0,
+                 validate: bool = True, name: str = "identified_rig") -> IdentifiedRig:
+    """Identify a 1- or 2-DOF lumped rig from the record (see module docstring for the criterion).
+
+    Inputs shape (n,), SI (s, rad/s, rad/s, N m, N). With ``validate`` the rig is simulated with
+    fitted Eq. 11 and Eq. 12 + 13 laws under the measured motor speed and WOB (``validation``).
+    """
+    d = prepare(time_s, surface_speed_rad_s, bit_speed_rad_s, bit_torque_nm, wob_n,
+                smoothing_s=smoothing_s, rate_hz=rate_hz, window_s=window_s)
+    nw = d.n_windows
+    if nw < n_folds:
+        return IdentifiedRig(False, f"record too short: {nw} windows of {window_s} s for {n_folds} folds",
+                             0, {}, {}, None)
+    folds = np.array_split(np.arange(nw), n_folds)
+    all_rows = np.arange(d.time_s.size)
+    full1 = _fit(d, 1, all_rows)
+    j2_min = 1e-3 * abs(full1.params["J"])
+    fits = {1: full1, 2: _fit(d, 2, all_rows, _initial_2dof(full1.params), j2_min)}
+    cands = []
+    for n_dof in (1, 2):
+        rmse, sse, sst = [], 0.0, 0.0
+        for f in folds:
+            test = np.isin(d.window, f)
+            tr, te = all_rows[~test], all_rows[test]
+            # 2 DOF: refit from the full-record optimum (a start point only; the fit uses train rows)
+            ff = _fit(d, n_dof, tr, [fits[2].nl] if n_dof == 2 else None, j2_min, max_nfev=30)
+            r = _predict_heldout(d, ff, te)
+            rmse.append(float(np.sqrt(np.mean(r**2))))
+            sse += float(np.sum(r**2))
+            sst += float(np.sum(_demean(d.torque, d.window, nw, te) ** 2))
+        cands.append({"n_dof": n_dof, "heldout_rmse_nm_per_fold": rmse,
+                      "heldout_rmse_nm": float(np.sqrt(sse / d.time_s.size)),
+                      "heldout_r2": 1.0 - sse / sst, "physical": _physical(fits[n_dof]) or "yes",
+                      "params": _rig_params(fits[n_dof]) if not _physical(fits[n_dof]) else
+                      {k: float(v) for k, v in fits[n_dof].params.items()}})
+    c1, c2 = cands
+    better = sum(b < a for a, b in zip(c1["heldout_rmse_nm_per_fold"], c2["heldout_rmse_nm_per_fold"]))
+    gain = 1.0 - c2["heldout_rmse_nm"] / c1["heldout_rmse_nm"]
+    choose2 = gain > MIN_GAIN_2DOF and better >= n_folds - 1 and c2["physical"] == "yes"
+    why_dof = (f"2 DOF lowers the held-out torque RMSE by {100 * gain:.1f} % "
+               f"({better}/{n_folds} folds better; physical: {c2['physical']})")
+    sel = cands[1] if choose2 else cands[0]
+    f = fits[sel["n_dof"]]
+    fit = {"criterion": f"held-out RMSE of the bit-torque equation of motion on {n_folds} time-blocked "
+                        f"folds ({window_s:g}-s offset windows; R^2 about each window's mean)",
+           "value": sel["heldout_rmse_nm"], "heldout_rmse_nm": sel["heldout_rmse_nm"],
+           "heldout_r2": sel["heldout_r2"],
+           "residual_rms_nm": float(np.sqrt(np.mean(_predict_heldout(d, f, all_rows) ** 2))),
+           "torque_std_nm": float(np.std(_demean(d.torque, d.window, nw, all_rows))),
+           "selection": ("2 DOF selected: " if choose2 else "1 DOF selected: ") + why_dof
+                        + f" (needs > {100 * MIN_GAIN_2DOF:.0f} % and >= {n_folds - 1} folds)",
+           "smoothing": f"Savitzky-Golay cubic, {d.smoothing_samples} samples at the record rate; "
+                        f"analysis at {1 / d.dt:.0f} Hz"}
+    phys = _physical(f)
+    params = _rig_params(f) if not phys else {k: float(v) for k, v in f.params.items()}
+    if phys or sel["heldout_r2"] < MIN_R2:
+        why = phys or (f"no lumped model explains the record: best held-out R^2 {sel['heldout_r2']:.3f} "
+                       f"< {MIN_R2} ({sel['n_dof']} DOF, held-out RMSE {sel['heldout_rmse_nm']:.3g} N m)")
+        return IdentifiedRig(False, why, sel["n_dof"], params, fit, None, cands)
+    laws = fit_rig_laws(d)
+    wob_ref = float(np.mean(wob_n))
+    op = (float(np.mean(surface_speed_rad_s)), wob_ref)
+    ident = {"criterion": fit["criterion"], "heldout_rmse_nm": fit["heldout_rmse_nm"],
+             "heldout_r2": fit["heldout_r2"], "selection": fit["selection"],
+             "params": {k: float(v) for k, v in params.items()}}
+    cfg = _config_of(f, law=laws["baseline"], operating_point=op, name=name, identification=ident)
+    rig = IdentifiedRig(True, f"identified {sel['n_dof']}-DOF lumped rig: held-out R^2 "
+                              f"{sel['heldout_r2']:.3f}, natural frequency "
+                              f"{params['natural_frequency_hz']:.3g} Hz",
+                        sel["n_dof"], params, fit, cfg, cands, laws)
+    if validate:
+        v, traces = validate_rig(cfg, laws, time_s, surface_speed_rad_s, bit_speed_rad_s, wob_n)
+        rig.validation, rig.traces = v, traces
+        okl = [k for k in laws if v[k].get("stick_slip_hz") is not None]
+        if not okl:
+            rig.ok = False
+            rig.reason = ("the identified rig does not stick-slip in simulation under the measured motor "
+                          "speed with either fitted law: " + "; ".join(f"{k}: {v[k]}" for k in laws))
+            rig.config = None
+            return rig
+        best = min(okl, key=lambda k: v[k]["bit_speed_rmse_lp_rad_s"])
+        rig.config = cfg.with_(law=laws[best], identification={**ident, "law": best,
+                                                               "law_choice": v["law_choice"]})
+        v["law_in_config"] = best
+    return rig
+
+
+# ------------------------------------------------------------------------------------------------
+# bit/rock laws on this rig (static fits on the slip samples)
+def fit_rig_laws(d: RigData) -> dict[str, BitRockLaw]:
+    """Eq. 11 (baseline) and Eq. 12 + 13 (extended) fitted to the measured torque of slip samples.
+
+    Paper units (speed RPM, acceleration rad/s^2), ``wob_ref_n`` = the record's mean WOB so b0 reads
+    as N m at that WOB; b1 = the paper's 938 (tanh saturated on slip samples: not identifiable).
+    b0 is solved linearly for each nonlinear guess (variable projection).
+    """
+    wob_ref = float(np.mean(d.wob))
+    slip = d.omega_bit > STICK_SPEED_RAD_S
+    w, a, wob, y = d.omega_bit[slip], d.accel_bit[slip], d.wob[slip], d.torque[slip]
+
+    def law(kind: str, x: np.ndarray, b0: float = 1.0) -> BitRockLaw:
+        if kind == "baseline":
+            return ReversibleLaw(b0=b0, b1=PAPER["b1"], b2=math.exp(x[0]), b3=math.exp(x[1]),
+                                 wob_ref_n=wob_ref)
+        return HystereticLaw(b0=b0, b1=PAPER["b1"], b2=math.exp(x[0]), b3=math.exp(x[1]), b4=x[2],
+                             b5=x[2] + math.exp(x[3]), beta1=x[4], beta2=math.exp(x[5]), wob_ref_n=wob_ref)
+
+    def solve(kind: str, x: np.ndarray) -> tuple[np.ndarray, float]:
+        unit = law(kind, x).torque(w, a, wob)
+        b0 = max(float(np.dot(unit, y) / np.dot(unit, unit)), 1e-12)
+        return y - b0 * unit, b0
+
+    out: dict[str, BitRockLaw] = {}
+    # baseline: b2, b3 in the law's units (RPM): start from the peak position of the data
+    best = None
+    for b3 in (1e-4, 1e-3, 1e-2):
+        for b2 in (0.05, 0.2, 1.0):
+            r = least_squares(lambda x: solve("baseline", x)[0], np.log([b2, b3]),
+                              bounds=(np.log([1e-6, 1e-7]), np.log([1e3, 1e3])))
+            if best is None or r.cost < best.cost:
+                best = r
+    xb = best.x
+    out["baseline"] = law("baseline", xb, solve("baseline", xb)[1])
+    # extended: Eq. 13 hysteresis on the baseline's shape (b4 = 1, b5 = 2). Free Eq. 12 exponents
+    # are not pinned by the slip samples of a record whose peak lies below the stick threshold: the
+    # fit slides to b4 -> its lower bound with b0 -> 0 and b2 -> its upper bound (no breakaway).
+    lo = [math.log(1e-6), math.log(1e-7), 1.0 - 1e-9, math.log(1.0) - 1e-9, 0.0, math.log(1e-3)]
+    hi = [math.log(1e3), math.log(1e3), 1.0, math.log(1.0), 0.9, math.log(1e2)]
+    best = None
+    for beta2 in (0.1, 1.0, 10.0):
+        x0 = np.array([xb[0], xb[1], 1.0 - 5e-10, -5e-10, 0.1, math.log(beta2)])
+        r = least_squares(lambda x: solve("extended", x)[0], x0, bounds=(lo, hi))
+        if best is None or r.cost < best.cost:
+            best = r
+    best.x[2], best.x[3] = 1.0, 0.0
+    out["extended"] = law("extended", best.x, solve("extended", best.x)[1])
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# validation by simulation (the project's one kernel)
+@dataclass(frozen=True)
+class SimRun:
+    """Simulated channels at the record's samples, shape (n,), SI; ``ok`` False if the kernel froze."""
+
+    bit_speed_rad_s: np.ndarray
+    bit_torque_nm: np.ndarray
+    top_speed_rad_s: np.ndarray
+    ok: bool
+
+
+def simulate_rig(cfg: LumpedRigConfig, law: BitRockLaw, time_s: np.ndarray,
+                 surface_speed_rad_s: np.ndarray, wob_n: np.ndarray, *, dt: float = DT_SIM_S,
+                 smoothing_s: float | None = 0.05) -> SimRun:
+    """Run ``cfg`` + ``law`` in ``Simulator`` with the top drive following the measured motor speed
+    exactly (Savitzky-Golay smoothed like the identification unless ``smoothing_s`` is None; one
+    setpoint per sample) and the measured WOB. Starts from the paper's initial condition at the
+    first sample (bit at rest, Eq. 10). The record's interval must be a multiple of ``dt``."""
+    t = np.asarray(time_s, float)
+    dt_rec = float(np.median(np.diff(t)))
+    per = round(dt_rec / dt)
+    if per < 1 or abs(per * dt - dt_rec) > 1e-6 * dt_rec:
+        raise ValueError(f"the record's sample interval {dt_rec:g} s must be a multiple of dt = {dt:g} s")
+    om = np.asarray(surface_speed_rad_s, float)
+    if smoothing_s:
+        om = savgol_filter(om, _sg_window(1.0 / dt_rec, smoothing_s), 3)
+    wob = np.asarray(wob_n, float)
+    td = TopDriveConfig(time_constant_s=0.0, max_acceleration_rad_s2=1e7)
+    sim = Simulator(build_rom(cfg), law, dt=dt, top_drive=td)
+    sim.reset(om[0], wob[0])
+    out = np.full((3, t.size), np.nan)
+    out[:, 0] = sim.bit_speed_rad_s[0], sim.bit_torque_nm[0], sim.top_speed_rad_s[0]
+    for i in range(1, t.size):
+        sim.set_setpoints(omega_set_rad_s=om[i], wob_n=wob[i])
+        sim.advance(per)
+        if not sim.ok[0]:
+            return SimRun(*out, ok=False)
+        out[:, i] = sim.bit_speed_rad_s[0], sim.bit_torque_nm[0], sim.top_speed_rad_s[0]
+    return SimRun(*out, ok=True)
+
+
+def _lowpass(x: np.ndarray, dt: float) -> np.ndarray:
+    sos = butter(4, LOWPASS_HZ, fs=1.0 / dt, output="sos")
+    return sosfiltfilt(sos, x)
+
+
+def speed_metrics(t: np.ndarray, w: np.ndarray, omega_ref: float, w_meas: np.ndarray | None = None) -> dict:
+    """Stick-slip metrics of a bit-speed trace (and errors against ``w_meas`` when given)."""
+    f = stick_slip_frequency(t, w, omega_ref, 0.1)
+    stick = np.abs(w) < STICK_SPEED_RAD_S
+    # slip peaks: max between consecutive stick onsets
+    from drillsim_ros.model.analysis import stick_onsets
+
+    on = stick_onsets(w, omega_ref, 0.1)
+    peaks = [float(np.max(w[a:b])) for a, b in itertools.pairwise(on)]
+    m = {"stick_slip_hz": None if not math.isfinite(f) else float(f),
+         "ss": float(severity(w, omega_ref)), "stick_fraction": float(np.mean(stick)),
+         "slip_peak_rad_s": float(np.mean(peaks)) if peaks else None,
+         "bit_speed_mean_rad_s": float(np.mean(w)), "bit_speed_std_rad_s": float(np.std(w))}
+    if w_meas is not None:
+        dt = float(np.median(np.diff(t)))
+        e = _lowpass(w, dt) - _lowpass(w_meas, dt)
+        m["bit_speed_rmse_lp_rad_s"] = float(np.sqrt(np.mean(e**2)))
+        m["bit_speed_rmse_rad_s"] = float(np.sqrt(np.mean((w - w_meas) ** 2)))
+        m["bit_speed_corr"] = float(np.corrcoef(w, w_meas)[0, 1])
+    return m
+
+
+def validate_rig(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s: np.ndarray,
+                 surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray, wob_n: np.ndarray,
+                 *, dt: float = DT_SIM_S) -> tuple[dict, dict[str, np.ndarray]]:
+    """Simulate each law on ``cfg`` under the measured inputs and compare with the measured bit speed.
+
+    Returns (metrics, traces): metrics[name] for ``measured`` and each law over the record after
+    ``WARMUP_S`` and, under ``window_37_41``, on the anchor window; traces hold time and bit speeds.
+    """
+    t = np.asarray(time_s, float)
+    wm = np.asarray(bit_speed_rad_s, float)
+    omega_ref = float(np.mean(surface_speed_rad_s))
+    keep = t >= t[0] + WARMUP_S
+    win = (t >= ANCHOR_WINDOW_S[0]) & (t <= ANCHOR_WINDOW_S[1])
+    traces = {"time_s": t, "measured": wm}
+    res: dict[str, Any] = {"measured": speed_metrics(t[keep], wm[keep], omega_ref),
+                           "window_37_41": {}, "dt_s": dt, "warmup_s": WARMUP_S,
+                           "metric": f"RMSE of the {LOWPASS_HZ:g}-Hz low-passed bit speed (zero-phase "
+                                     "4th-order Butterworth) and stick-slip statistics"}
+    if win.sum() > 100:
+        om_win = float(np.mean(np.asarray(surface_speed_rad_s)[win]))
+        res["window_37_41"]["measured"] = speed_metrics(t[win], wm[win], om_win)
+    for name, law in laws.items():
+        run = simulate_rig(cfg, law, t, surface_speed_rad_s, wob_n, dt=dt)
+        w = run.bit_speed_rad_s
+        if not run.ok:
+            res[name] = {"error": "simulation failed numerically", "stick_slip_hz": None}
+            continue
+        traces[name] = w
+        res[name] = speed_metrics(t[keep], w[keep], omega_ref, wm[keep])
+        if win.sum() > 100:
+            res["window_37_41"][name] = speed_metrics(t[win], w[win], om_win, wm[win])
+    good = [k for k in laws if "bit_speed_rmse_lp_rad_s" in res[k]]
+    res["law_choice"] = ("law with the lower low-passed bit-speed RMSE over the record: "
+                         + ", ".join(f"{k} {res[k]['bit_speed_rmse_lp_rad_s']:.3g} rad/s" for k in good))
+    return res, traces
+
+
+# ------------------------------------------------------------------------------------------------
+# report pieces
+def _fmt(x: Any, nd: int = 3) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        return f"{x:.{nd}g}"
+    return str(x)
+
+
+def rig_report_section(rig: IdentifiedRig, figure: str | None = None) -> str:
+    """Markdown section: the identified rig, fit quality, and simulated vs measured bit speed."""
+    L = ["## Identified rig (lumped torsional model)", ""]
+    if not rig.ok:
+        L += [f"Not identified: {rig.reason}.", ""]
+    L += [f"- Model: {rig.n_dof} DOF; {rig.fit.get('selection', '')}.",
+          f"- Criterion: {rig.fit.get('criterion', '')}: held-out RMSE "
+          f"{_fmt(rig.fit.get('heldout_rmse_nm'))} N m (torque std {_fmt(rig.fit.get('torque_std_nm'))} "
+          f"N m), held-out R² {_fmt(rig.fit.get('heldout_r2'))}; "
+          f"{rig.fit.get('smoothing', '')}.", ""]
+    if rig.params:
+        L += ["| parameter | value |", "|---|---|"]
+        L += [f"| {k} | {_fmt(float(v), 4)} |" for k, v in rig.params.items()]
+        L += [""]
+    if rig.candidates:
+        L += ["| candidate | held-out RMSE [N m] | held-out R² | per fold | physical |",
+              "|---|---|---|---|---|"]
+        for c in rig.candidates:
+            L.append(f"| {c['n_dof']} DOF | {c['heldout_rmse_nm']:.4g} | {c['heldout_r2']:.3f} | "
+                     + ", ".join(f"{x:.3g}" for x in c["heldout_rmse_nm_per_fold"]) + f" | {c['physical']} |")
+        L += [""]
+    for name, law in rig.laws.items():
+        p = ", ".join(f"{k} = {v:.4g}" for k, v in law.params().items())
+        L.append(f"- {name} law ({law.name}, speed in RPM, b0 in N m at {law.wob_ref_n:.0f} N WOB): {p}")
+    v = rig.validation
+    if v:
+        names = [k for k in ("baseline", "extended") if k in v]
+        L += ["", f"Simulated with the project's kernel (dt = {v['dt_s']:g} s), top drive following "
+                  f"the measured motor speed, measured WOB; first {v['warmup_s']:g} s discarded. "
+                  f"Metric: {v['metric']}.", ""]
+        keys = ["stick_slip_hz", "ss", "stick_fraction", "slip_peak_rad_s", "bit_speed_mean_rad_s",
+                "bit_speed_rmse_lp_rad_s", "bit_speed_corr"]
+        for title, block in (("whole record", v), ("window 37–41 s (Lobo et al. 2020 calibration window)",
+                                                  v.get("window_37_41", {}))):
+            if not block:
+                continue
+            L += [f"**{title}**", "", "| metric | measured | " + " | ".join(names) + " |",
+                  "|---|---|" + "---|" * len(names)]
+            for k in keys:
+                L.append(f"| {k} | {_fmt(block['measured'].get(k))} | "
+                         + " | ".join(_fmt(block.get(n, {}).get(k)) for n in names) + " |")
+            L += [""]
+        L.append(f"- Law written to the rig config: {v.get('law_in_config', '—')} "
+                 f"({v.get('law_choice', '')}).")
+    if figure:
+        L += ["", f"![simulated vs measured bit speed]({figure})"]
+    return "\n".join(L) + "\n"
+
+
+def plot_rig_validation(rig: IdentifiedRig, path: str | Path) -> Path | None:
+    """PNG of measured vs simulated bit speed (baseline, extended): 37-41 s window; None without traces."""
+    tr = rig.traces
+    if not tr:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = tr["time_s"]
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), constrained_layout=True)
+    for ax, (a, b) in zip(axes, (ANCHOR_WINDOW_S, (ANCHOR_WINDOW_S[0], ANCHOR_WINDOW_S[0] + 1.0))):
+        m = (t >= a) & (t <= b)
+        if not m.any():
+            m = t <= t[0] + (b - a)
+        ax.plot(t[m], tr["measured"][m], "k-", lw=1.6, label="measured")
+        for name, style in (("baseline", "C0-"), ("extended", "C3--")):
+            if name in tr:
+                law = rig.laws.get(name)
+                ax.plot(t[m], tr[name][m], style, lw=1.1,
+                        label=f"simulated, {name} ({law.name if law else ''})")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("bit speed [rad/s]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(f"Identified {rig.n_dof}-DOF rig under the measured motor speed "
+                      f"(f_n = {rig.params.get('natural_frequency_hz', math.nan):.3g} Hz)")
+    p = Path(path)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+# ------------------------------------------------------------------------------------------------
+def _load_csv(path: Path) -> dict[str, np.ndarray]:
+    import csv
+
+    with path.open(newline="") as fh:
+        head = next(csv.reader(fh))
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    cols = {h.strip(): data[:, i] for i, h in enumerate(head)}
+    need = ("time_s", "surface_speed_rad_s", "bit_speed_rad_s", "bit_torque_nm", "wob_n")
+    missing = [c for c in need if c not in cols]
+    if missing:
+        raise ValueError(f"{path}: missing column(s) {', '.join(missing)}")
+    return {c: cols[c] for c in need}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m drillsim_ros.diagnosis.rig_id",
+                                 description="Identify a lumped rig from a CSV record and write its config.")
+    ap.add_argument("record", type=Path, help="CSV with time_s, surface_speed_rad_s, bit_speed_rad_s, "
+                                              "bit_torque_nm, wob_n")
+    ap.add_argument("--out", type=Path, help="rig config YAML to write")
+    ap.add_argument("--report", type=Path, help="markdown section to write")
+    ap.add_argument("--figure", type=Path, help="PNG of simulated vs measured bit speed")
+    ap.add_argument("--name", default="identified_rig")
+    a = ap.parse_args(argv)
+    try:
+        c = _load_csv(a.record)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    rig = identify_rig(c["time_s"], c["surface_speed_rad_s"], c["bit_speed_rad_s"], c["bit_torque_nm"],
+                       c["wob_n"], name=a.name)
+    fig = plot_rig_validation(rig, a.figure) if a.figure else None
+    text = rig_report_section(rig, fig.name if fig else None)
+    if a.report:
+        a.report.write_text(text)
+    print(text)
+    if not rig.ok:
+        print(f"not identified: {rig.reason}", file=sys.stderr)
+        return 1
+    if a.out:
+        rig.to_yaml(a.out, source=a.record.name)
+        print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
