@@ -39,6 +39,7 @@ setup(
         "scipy>=1.10",
         "numba>=0.59",
         "mcap>=1.1",
+        "zstandard>=0.19",
         "pyyaml>=6",
         "matplotlib>=3.7",
         "tqdm>=4.60",
