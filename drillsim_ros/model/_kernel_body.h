@@ -243,10 +243,48 @@ static inline __attribute__((always_inline)) void KFN(newton)(const KParams *K, 
 /* Implicit scheme, the Newton part of one step for the whole tile: solve for every lane, leaving
  * (w, T, dT/dw, dT/da, iterations) in tl->rw, rt, rtw, rta, rit. Iteration 1 runs on all
  * vectors; unconverged lanes are then compacted and iterated KW at a time. */
+/* a tile of one vector (the sim node): iterate the vector itself, finished lanes masked; the
+ * per-lane operations are the same as with compaction, so are the results */
+static void KFN(solve_vector)(const KParams *K, KTile *tl)
+{
+    vd ws = LDV(tl->wstar, 0), ctb = LDV(tl->ctb, 0), g = LDV(tl->guess, 0), wp = LDV(tl->w, 0), k = LDV(tl->k, 0);
+    vd lo = ws - ctb, hi = ws + ctb;
+    vd w = SEL(lo > g, lo, g);
+    w = SEL(hi < w, hi, w);
+    vd dx = hi - lo, rw = w, rt, rtw, rta, rit = VBCD(1.0);
+    vl done, active;
+    vd wn, T, Tw, Ta;
+    KFN(newton)(K, w, &lo, &hi, &dx, ws, wp, k, &wn, &T, &Tw, &Ta, &done);
+    rt = T; rtw = Tw; rta = Ta;
+    active = ~done;
+    for (int it = 1; VANY(active); it++) {
+        w = SEL(active, wn, w);
+        if (it == NEWTON_MAX_IT) {
+            KFN(law)(K->p, 1, w, (w - wp) * K->inv_dt, k, &T, &Tw, &Ta);
+            vd itv = SEL(hi - lo < 1e-9, VBCD((double)NEWTON_MAX_IT), VBCD(-1.0));
+            rw = SEL(active, w, rw); rt = SEL(active, T, rt); rtw = SEL(active, Tw, rtw);
+            rta = SEL(active, Ta, rta); rit = SEL(active, itv, rit);
+            break;
+        }
+        vd lo2 = lo, hi2 = hi, dx2 = dx;
+        KFN(newton)(K, w, &lo2, &hi2, &dx2, ws, wp, k, &wn, &T, &Tw, &Ta, &done);
+        lo = SEL(active, lo2, lo); hi = SEL(active, hi2, hi); dx = SEL(active, dx2, dx);
+        vl fin = active & done;
+        rw = SEL(fin, w, rw); rt = SEL(fin, T, rt); rtw = SEL(fin, Tw, rtw); rta = SEL(fin, Ta, rta);
+        rit = SEL(fin, VBCD((double)(it + 1)), rit);
+        active &= ~done;
+    }
+    STV(tl->rw, 0, rw); STV(tl->rt, 0, rt); STV(tl->rtw, 0, rtw); STV(tl->rta, 0, rta); STV(tl->rit, 0, rit);
+}
+
 static void KFN(solve_tile)(const KParams *K, KTile *tl)
 {
     const int nl = tl->nl;
     int np = 0;
+    if (nl == KW) {
+        KFN(solve_vector)(K, tl);
+        return;
+    }
     for (int i = 0; i < nl; i += 2 * KW) {
         /* iteration 1 on two vectors (independent chains, for ILP); the second may be absent */
         const int two = i + KW < nl;
@@ -368,17 +406,19 @@ static void KFN(run_tile)(const KParams *K, const KState *S, KTile *tl, long n_s
             if (paper) {
                 vd T, dum1, dum2;
                 KFN(law)(K->p, 0, LDV(tl->w, i), LDV(tl->acc, i), LDV(tl->k, i), &T, &dum1, &dum2);
-                vd dv_bit = VBCD(0.0), w_new = om_new;
+                vd dv[4] = {VBCD(0.0), VBCD(0.0), VBCD(0.0), VBCD(0.0)};
+                vd wv[4] = {VBCD(0.0), VBCD(0.0), VBCD(0.0), VBCD(0.0)};
                 for (int j = 0; j < m; j++) {
                     double *qj = q + j * TILE_MAX + i, *vj_ = v + j * TILE_MAX + i;
                     vd vj = *(vd *)vj_, qv = *(vd *)qj;
                     vd vn = vj + dt * ((((-phib[j]) * T - dd[j] * vj) - kk[j] * qv) - r[j] * om_dot);
                     *(vd *)qj = qv + dt * vj;
-                    dv_bit += phib[j] * (vn - vj);
+                    dv[j & 3] += phib[j] * (vn - vj);
+                    wv[j & 3] += phib[j] * vn;
                     *(vd *)vj_ = vn;
                 }
-                for (int j = 0; j < m; j++)
-                    w_new += phib[j] * *(vd *)(v + j * TILE_MAX + i);
+                vd dv_bit = (dv[0] + dv[1]) + (dv[2] + dv[3]);
+                vd w_new = om_new + ((wv[0] + wv[1]) + (wv[2] + wv[3]));
                 STV(tl->acc, i, dv_bit * inv_dt + om_dot);
                 STV(tl->rw, i, w_new);
                 STV(tl->rt, i, T);
@@ -390,17 +430,16 @@ static void KFN(run_tile)(const KParams *K, const KState *S, KTile *tl, long n_s
                 vl lint = den > 0.5;
                 vd rden = 1.0 / SEL(lint, den, VBCD(1.0));
                 vd gc = c * lin * LDV(tl->w, i) - c * (T - ta * LDV(tl->acc, i));
-                vd w_odd = VBCD(0.0), w_star = om_new;  /* two partial sums: half the add chain */
+                /* w* = Omega + phi_b . v in four partial sums (a short add chain: the single point
+                 * is latency-bound) */
+                vd ws4[4] = {VBCD(0.0), VBCD(0.0), VBCD(0.0), VBCD(0.0)};
                 for (int j = 0; j < m; j++) {
                     double *vj_ = v + j * TILE_MAX + i;
                     vd vj = (*(vd *)vj_ - dt * (kk[j] * *(vd *)(q + j * TILE_MAX + i) + r[j] * om_dot)) * inv[j];
                     *(vd *)vj_ = vj;
-                    if (j & 1)
-                        w_odd += phib[j] * vj;
-                    else
-                        w_star += phib[j] * vj;
+                    ws4[j & 3] += phib[j] * vj;
                 }
-                w_star += w_odd;
+                vd w_star = om_new + ((ws4[0] + ws4[1]) + (ws4[2] + ws4[3]));
                 STV(tl->guess, i, SEL(lint, (w_star + gc) * rden, w_star - c * T));
                 STV(tl->wstar, i, w_star);
             }
