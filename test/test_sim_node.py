@@ -222,11 +222,14 @@ def test_stable_setpoints_bad_inputs_and_sigint_recording(start_exe, make_probe,
     MCAP file, which holds what the probe received."""
     probe = make_probe(*F64_TOPICS, "/joint_states", "/clock")
     omega = rpm_to_rad_s(160.0)
-    probe.setpoints(omega, 30e3)                    # latched: the sim takes them when it connects
     bag = tmp_path / "session.mcap"
     proc = start_exe("sim", "--ros-args", "-p", "real_time_factor:=20.0", "-p", "ss_window_s:=5.0",
                      "-p", "publish_rate_hz:=20.0", "-p", f"record:={bag}")
     assert wait_for(lambda: probe.n("/joint_states") > 0, 60.0), Path(proc.log_path).read_text()
+    # a transient-local (latched) publisher connects to the volatile subscription (issue 9: the
+    # subscription no longer requests transient local); what it publishes once matched is taken
+    assert wait_for(lambda: probe.pub_speed.get_subscription_count() > 0, 10.0)
+    probe.setpoints(omega, 30e3)
 
     def t_applied() -> float:   # sim time at which the top drive started to follow the setpoint
         t, vel, _, _ = probe.joints()

@@ -1,11 +1,15 @@
-"""Real-time rig runtime (pure Python, no rclpy): fixed-step pacer, rig session, stepping loop.
+"""Real-time rig runtime (pure Python, no rclpy): fixed-step pacer, rig session, lock-step gate,
+scenarios and the stepping loop.
 
-The ROS node ``drillsim_ros.nodes.sim`` is a thin adapter around these pieces.
+The ROS node ``drillsim_ros.nodes.sim_node.SimNode`` is a thin adapter around these pieces.
 """
 
+from .lockstep import LockstepGate
 from .pacer import Pacer, PacerStats
 from .runner import DiagnosticsSnapshot, RigRunner, steps_per_period
-from .session import RigSample, RigSession, SessionConfig, SetpointResult, SlidingExtrema
+from .scenario import Scenario, ScenarioError, ScenarioState
+from .session import RigSample, RigSession, SessionConfig, SetpointResult, SlidingExtrema, SlidingMean
 
-__all__ = ["DiagnosticsSnapshot", "Pacer", "PacerStats", "RigRunner", "RigSample", "RigSession",
-           "SessionConfig", "SetpointResult", "SlidingExtrema", "steps_per_period"]
+__all__ = ["DiagnosticsSnapshot", "LockstepGate", "Pacer", "PacerStats", "RigRunner", "RigSample",
+           "RigSession", "Scenario", "ScenarioError", "ScenarioState", "SessionConfig", "SetpointResult",
+           "SlidingExtrema", "SlidingMean", "steps_per_period"]

@@ -7,14 +7,19 @@ how many steps are due (:meth:`Pacer.due_steps`), computes them, reports them wi
 are only computed once due, published state is never ahead of real time and a setpoint that
 arrives during a period acts on the first step not yet computed.
 
-Catch-up is capped: if the simulation is more than ``max_catchup_s`` of wall time behind (machine
-stalled, too slow), the excess is dropped, i.e. sim time falls behind real time by that amount,
-and the event is counted (``catchup_drops``, ``dropped_wall_s``) instead of the node trying to
-replay an ever-growing backlog. ``rtf`` = 0 means "as fast as possible" (every step is due).
+Catch-up is capped by *backlog*, not by the length of a publish period: the caller computes whole
+periods (``limit`` = the steps left in the current period), and the backlog is how late the END of
+that work is (``now - deadline(steps + limit)``). Only when it exceeds ``max_catchup_s`` of wall
+time (machine stalled, too slow) is the excess dropped, i.e. sim time falls behind real time by
+that amount, and the event is counted (``catchup_drops``, ``dropped_wall_s``) instead of the node
+trying to replay an ever-growing backlog. So a 1 Hz publish rate or a real-time factor of 0.001
+(periods of 1 s or 10 s of wall time) keep real time exactly. ``rtf`` = 0 means "as fast as
+possible" (every step is due).
 
 Overruns are counted per publish period: a period is an overrun when it completes more than one
-period after its deadline (the loop had to skip a sleep and catch up). Achieved RTF is
-``sim time advanced / wall time elapsed``, over the whole run and over the last measurement window.
+period after its deadline (the loop had to skip a sleep and catch up). An overrun the pacer absorbs
+(no drop) is counted but is not a fault. Achieved RTF is ``sim time advanced / wall time elapsed``,
+over the whole run and over the last measurement window.
 """
 
 from __future__ import annotations
@@ -119,11 +124,14 @@ class Pacer:
         return now - self.deadline(self.steps)
 
     def due_steps(self, now: float | None = None, limit: int | None = None) -> int:
-        """Number of steps due now and not yet done (capped catch-up applied), at most ``limit``."""
+        """Number of steps due now and not yet done (capped catch-up applied), at most ``limit``.
+
+        The backlog checked against ``max_catchup_s`` is measured at ``steps + limit`` (the end of
+        the work the caller is about to do), so a long period is not mistaken for a backlog."""
         now = self._clock() if now is None else now
         if self._rtf == 0.0:
             return int(limit) if limit is not None else 1
-        lag = self.lag_s(now)
+        lag = now - self.deadline(self.steps + (int(limit) if limit is not None else 0))
         if lag > self.max_catchup_s:  # drop the excess backlog: sim time falls behind, counted
             drop = lag - self.max_catchup_s
             self._origin_wall += drop

@@ -1,11 +1,23 @@
-"""The stepping loop: a thread that advances a :class:`RigSession` paced by a :class:`Pacer`
-and hands samples, applied inputs and diagnostics to callbacks (no rclpy; the node supplies them).
+"""The stepping loop: a thread that advances a :class:`RigSession` and hands samples, applied inputs,
+events and diagnostics to callbacks (no rclpy; the node supplies them).
 
-Per publish period of ``k`` steps the loop normally makes ONE ``Simulator.advance(k)`` call, once
-the whole period is due (so the published state is current, never ahead of real time). A setpoint
-arriving mid-period wakes the loop (:meth:`RigRunner.notify`): the steps due so far are computed
-with the old setpoint, then the new one acts from the next step on. At real-time factor 0 the loop
-runs flat out and applies setpoints at the next period boundary (every ``k`` steps).
+Free running (``lockstep`` None). Per publish period of ``k`` steps the loop normally makes ONE
+``Simulator.advance(k)`` call, once the whole period is due (so the published state is current,
+never ahead of real time). An accepted setpoint arriving mid-period wakes the loop
+(:meth:`RigRunner.notify`): the steps due so far are computed with the old setpoint, then the new
+one acts from the next step on. At real-time factor 0 the loop runs flat out and applies
+setpoints at the next period boundary (every ``k`` steps).
+
+Lock-step (``lockstep`` a :class:`LockstepGate`): wait for the start condition, publish the t = 0
+state, wait for the answers; then per period: apply the answers -> advance ``k`` steps (one
+kernel call) -> publish -> wait (see :mod:`.lockstep`). Wall-clock pacing does not apply; the loop
+runs as fast as the controllers answer.
+
+At every period boundary (both modes): queued configuration requests run (a failing one is logged,
+never fatal), the scenario state is applied (references, controller on/off, rock factor, ``phase``
+events), then the queued setpoints. With a scenario, controller off = the setpoints are the
+references (incoming messages are recorded and counted but do not act); controller on = the
+controller's setpoints, for each kind whose topic has a publisher, else the reference.
 """
 
 from __future__ import annotations
@@ -16,13 +28,17 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
+from .lockstep import LockstepGate
 from .pacer import Pacer
+from .scenario import Scenario
 from .session import RigSample, RigSession, law_label
 
 __all__ = ["DiagnosticsSnapshot", "RigRunner", "steps_per_period"]
 
 OK, WARN, ERROR = 0, 1, 2
+HealthCheck = Callable[[], tuple[int, str, dict[str, str]]]
 
 
 def steps_per_period(publish_rate_hz: float, dt_s: float) -> int:
@@ -69,8 +85,12 @@ class RigRunner:
 
     ``on_sample(sample)`` once per publish period with a healthy sample; ``on_inputs(tags,
     time_ns)`` with the tags of setpoints taken at sim time ``time_ns``; ``on_diagnostics(snap)``
-    every ``diagnostics_period_s`` of wall time (and soon after :meth:`request_diagnostics`).
-    Exceptions in callbacks are caught and passed to ``on_error`` (default: re-raise).
+    every ``diagnostics_period_s`` of wall time (and soon after :meth:`request_diagnostics`);
+    ``on_event(dict)`` for ``start``/``phase``/``reset``/``end`` events; ``on_log(level, text)``
+    (level ``"info"``, ``"warn"``, ``"error"``) for the status line every ``status_period_s`` of
+    wall time, lock-step timeouts (throttled), clamps and failed requests. Exceptions in
+    ``on_sample``/``on_inputs`` are passed to ``on_error`` (default: re-raise).
+    ``connected()`` says which setpoint kinds (``speed``, ``wob``) have a publisher.
     """
 
     def __init__(self, session: RigSession, pacer: Pacer, publish_every_steps: int,
@@ -79,7 +99,16 @@ class RigRunner:
                  on_diagnostics: Callable[[DiagnosticsSnapshot], None] | None = None,
                  diagnostics_period_s: float = 1.0,
                  on_error: Callable[[BaseException], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, *,
+                 lockstep: LockstepGate | None = None,
+                 scenario: Scenario | None = None,
+                 connected: Callable[[], dict[str, bool]] | None = None,
+                 on_event: Callable[[dict], None] | None = None,
+                 on_log: Callable[[str, str], None] | None = None,
+                 status_period_s: float = 10.0,
+                 start_info: dict | None = None,
+                 exit_at_scenario_end: bool = True,
+                 health_checks: tuple[HealthCheck, ...] = ()) -> None:
         if publish_every_steps < 1:
             raise ValueError("publish_every_steps must be >= 1")
         self.session = session
@@ -90,6 +119,15 @@ class RigRunner:
         self.on_diagnostics = on_diagnostics
         self.diagnostics_period_s = float(diagnostics_period_s)
         self.on_error = on_error
+        self.lockstep = lockstep
+        self.scenario = scenario
+        self._connected_fn = connected
+        self.on_event = on_event
+        self.on_log = on_log
+        self.status_period_s = float(status_period_s)
+        self.start_info = dict(start_info or {})
+        self.exit_at_scenario_end = bool(exit_at_scenario_end)
+        self.health_checks = tuple(health_checks)
         self._clock = clock
         self._stop = threading.Event()
         self._wake = _Wakeup()
@@ -99,8 +137,18 @@ class RigRunner:
         self._win_overruns = 0
         self._win_drops = 0
         self._win_rejected = 0
+        self._win_timeouts = 0
         self.published = 0
         self.failed_periods = 0
+        self.finished = False            # the scenario ran to its end
+        self._connected: dict[str, bool] = {"speed": False, "wob": False}
+        self._connected_at = -math.inf
+        self._scn_origin_steps = 0
+        self._phase_index = -1
+        self._scn_rock = None if scenario is None else scenario.state_at(0.0).rock_strength_factor
+        self._warned_free = False
+        self._last_timeout_log = -math.inf
+        self._started_wall = math.nan
 
     # -- control (any thread) ------------------------------------------------------------------
     def start(self) -> None:
@@ -126,7 +174,8 @@ class RigRunner:
         self._wake.set()
 
     def call_soon(self, fn: Callable[[], None]) -> None:
-        """Run ``fn`` in the stepping thread before the next chunk (configuration changes)."""
+        """Run ``fn`` in the stepping thread at the next period boundary (configuration changes).
+        An exception in ``fn`` is logged (``on_log("error", ...)``), never fatal."""
         self._requests.append(fn)
         self._wake.set()
 
@@ -139,32 +188,146 @@ class RigRunner:
         Pacer._check_rtf(rtf)
         self.call_soon(lambda: self.pacer.set_real_time_factor(rtf))
 
+    def request_reset(self) -> None:
+        """Back to the initial condition at the next boundary (the scenario restarts at t = 0)."""
+        self.call_soon(self._do_reset)
+
+    # -- helpers (stepping thread) ---------------------------------------------------------------
+    def _log(self, level: str, text: str) -> None:
+        if self.on_log is not None:
+            self.on_log(level, text)
+
+    def _event(self, name: str, **fields: Any) -> None:
+        if self.on_event is not None:
+            self.on_event({"event": name, "sim_time_s": round(self.session.time_ns * 1e-9, 9), **fields})
+
+    def connected(self) -> dict[str, bool]:
+        if self._connected_fn is None:
+            return self._connected
+        now = self._clock()
+        if now - self._connected_at >= 0.1:
+            self._connected = self._connected_fn()
+            self._connected_at = now
+        return self._connected
+
+    def _scenario_time_s(self) -> float:
+        return (self.session.steps - self._scn_origin_steps) * self.session.dt_s
+
+    def _do_reset(self) -> None:
+        scn = self.scenario
+        if scn is not None:
+            self.session.reset(scn.initial_speed_rad_s, scn.initial_wob_n)
+        else:
+            self.session.reset()
+        self._scn_origin_steps = self.session.steps
+        self._phase_index = -1
+        self._event("reset")
+        self._log("info", f"reset to the initial condition at sim time {self.session.time_ns * 1e-9:.3f} s"
+                  + (f"; scenario {scn.name!r} restarts" if scn is not None else ""))
+
+    def _run_requests(self) -> None:
+        while self._requests:
+            fn = self._requests.popleft()
+            try:
+                notes = fn()
+            except Exception as exc:  # a reconfiguration can never stop the stepping loop
+                self._log("error", f"configuration change failed and was not applied: {exc}")
+                continue
+            for note in notes if isinstance(notes, list) else ():
+                self._log("warn", note)
+
+    def _boundary(self) -> None:
+        """Requests, scenario state and queued setpoints, at a period (chunk) boundary."""
+        self._run_requests()
+        s = self.session
+        controller_on = True
+        scn = self.scenario
+        if scn is not None:
+            st = scn.state_at(self._scenario_time_s())
+            if st.phase_index != self._phase_index:
+                self._phase_index = st.phase_index
+                self._event("phase", name=st.phase_name, index=st.phase_index,
+                            controller_on=st.controller_on)
+            if st.rock_strength_factor != self._scn_rock:
+                self._scn_rock = st.rock_strength_factor
+                s.set_rock_factor(st.rock_strength_factor)
+            s.speed_reference_rad_s, s.wob_reference_n = st.speed_reference_rad_s, st.wob_reference_n
+            controller_on = st.controller_on
+        tags = s.take_pending(apply_speed=controller_on, apply_wob=controller_on)
+        if scn is not None:
+            conn = self.connected() if controller_on else {}
+            s.command(speed_rad_s=None if conn.get("speed") else s.speed_reference_rad_s,
+                      wob_n=None if conn.get("wob") else s.wob_reference_n)
+        if tags and self.on_inputs is not None:
+            self.on_inputs(tags, s.time_ns)
+        if not self._warned_free and self.lockstep is None and self.pacer.as_fast_as_possible \
+                and (s.accepted["speed"] + s.accepted["wob"] + s.rejected_total) > 0:
+            self._warned_free = True
+            self._log("warn", "setpoints arrive while free running (real_time_factor 0, no lock-step): "
+                      "the controller sees the state at unpredictable sim-time intervals, so closed-loop "
+                      "results are not meaningful; use -p lockstep:=true")
+
+    def _scenario_over(self) -> bool:
+        scn = self.scenario
+        done = self.session.steps - self._scn_origin_steps
+        if scn is None or done < round(scn.duration_s / self.session.dt_s):
+            return False
+        self._event("end", scenario=scn.name)
+        self.finished = True
+        self._log("info", f"scenario {scn.name!r} finished at sim time {self.session.time_ns * 1e-9:.3f} s")
+        return self.exit_at_scenario_end
+
+    def _begin(self) -> None:
+        self._started_wall = self._clock()
+        self._event("start", scenario=None if self.scenario is None else self.scenario.name,
+                    **self.start_info)
+
     # -- the loop (stepping thread) ----------------------------------------------------------
     def run(self) -> None:
         try:
-            self._run()
+            if self.lockstep is not None:
+                self._run_lockstep()
+            else:
+                self._run_free()
         except BaseException as exc:  # pragma: no cover - reported, not swallowed silently
             if self.on_error is None:
                 raise
             self.on_error(exc)
+            return
+        self._emit_diagnostics(self._clock())  # final diagnostics: the last counters are visible
 
-    def _run(self) -> None:
+    def _housekeeping(self, now: float, state: dict) -> None:
+        if self._diag_requested and now - state["forced"] >= 0.1:
+            self._diag_requested = False
+            state["forced"] = now
+            self._emit_diagnostics(now)
+        if now >= state["diag"]:
+            self._emit_diagnostics(now)
+            state["diag"] = max(state["diag"] + self.diagnostics_period_s, now)
+        if now >= state["status"]:
+            self._log("info", self.status_line(now))
+            state["status"] = max(state["status"] + self.status_period_s, now)
+
+    def _timers(self) -> dict:
+        now = self._clock()
+        return {"diag": now + self.diagnostics_period_s, "forced": -math.inf,
+                "status": now + self.status_period_s}
+
+    def _run_free(self) -> None:
         p, s = self.pacer, self.session
         clock = self._clock
         p.start()
+        self._begin()
+        timers = self._timers()
         next_pub = p.steps + self.k
-        next_diag = clock() + self.diagnostics_period_s
-        last_forced_diag = -math.inf
         while not self._stop.is_set():
-            while self._requests:
-                self._requests.popleft()()
+            if self._requests:
+                self._run_requests()
                 next_pub = min(next_pub, p.steps + self.k)
             now = clock()
             n = p.due_steps(now, limit=next_pub - p.steps)
             if n > 0:
-                tags = s.take_pending()
-                if tags and self.on_inputs is not None:
-                    self.on_inputs(tags, s.time_ns)
+                self._boundary()
                 sample = s.advance(n)
                 p.mark_done(n)
                 if p.steps >= next_pub:
@@ -174,28 +337,100 @@ class RigRunner:
                     if sample is not None:
                         self.on_sample(sample)
                         self.published += 1
+                        if self._scenario_over():
+                            break
                     else:
                         self.failed_periods += 1
                 if sample is None:  # numerical failure: report at once
                     self._diag_requested = True
             now = clock()
-            if self._diag_requested and now - last_forced_diag >= 0.1:
-                self._diag_requested = False
-                last_forced_diag = now
-                self._emit_diagnostics(now)
-            if now >= next_diag:
-                self._emit_diagnostics(now)
-                next_diag = max(next_diag + self.diagnostics_period_s, now)
+            self._housekeeping(now, timers)
             if not p.as_fast_as_possible:
-                wait = min(p.deadline(next_pub), next_diag) - clock()
+                wait = min(p.deadline(next_pub), timers["diag"], timers["status"]) - clock()
                 if wait > 0.0:
                     self._wake.wait(wait)
-        # final diagnostics so the last state (counters) is visible
-        self._emit_diagnostics(clock())
 
+    def _run_lockstep(self) -> None:
+        gate, p, s = self.lockstep, self.pacer, self.session
+        assert gate is not None
+        self._log("info", f"lock-step: waiting for {gate.min_controllers} controller(s) on the setpoint "
+                  "topics and a subscriber of the state topics")
+        if not gate.wait_ready(self._stop, on_waiting=lambda w: self._log(
+                "info", f"lock-step: still waiting for controller(s) after {w:.0f} s")):
+            return
+        conn = sorted(gate.connected_kinds())
+        self._log("info", f"lock-step: starting; waiting each period for {', '.join(conn) or 'nothing'}")
+        p.set_real_time_factor(0.0)   # as fast as the controllers answer; the pacer measures RTF
+        p.start()
+        self._begin()
+        timers = self._timers()
+        first = True
+        while not self._stop.is_set():
+            self._boundary()
+            if first:
+                sample, first = s.current_sample(), False
+            else:
+                k = self.k
+                sample = s.advance(k)
+                p.mark_done(k)
+                p.period_done(k)
+            if sample is not None:
+                gate.open()
+                self.on_sample(sample)
+                self.published += 1
+                if self._scenario_over():
+                    break
+                if not gate.wait(self._stop) and not self._stop.is_set():
+                    now = self._clock()
+                    if now - self._last_timeout_log >= 5.0:
+                        self._last_timeout_log = now
+                        self._log("warn", f"lock-step: no answer on {', '.join(gate.last_timeout_kinds)} "
+                                  f"within {gate.timeout_s:g} s at sim time {s.time_ns * 1e-9:.3f} s "
+                                  f"({gate.timeouts} timeout(s) so far); proceeding with the last setpoints")
+                    self._diag_requested = True
+            else:
+                self.failed_periods += 1
+                self._diag_requested = True
+            self._housekeeping(self._clock(), timers)
+
+    # -- reporting ---------------------------------------------------------------------------------
     def _emit_diagnostics(self, now: float) -> None:
         if self.on_diagnostics is not None:
             self.on_diagnostics(self.snapshot(now))
+
+    def status_line(self, now: float | None = None) -> str:
+        """One line for the console: sim time, achieved RTF, SS, state, rejected inputs, lock-step."""
+        now = self._clock() if now is None else now
+        s, st = self.session, self.pacer.stats(now, new_window=False)
+        ss = s.severity()
+        parts = [f"sim {st.sim_time_s:.1f} s", f"RTF {st.rtf_total:.3g}",
+                 f"SS {'n/a' if ss is None else f'{ss:.3f}'}", s.stick_slip_state(),
+                 f"rejected inputs {s.rejected_total}"]
+        if self.lockstep is not None:
+            g = self.lockstep
+            parts.append(f"lock-step waits {g.waits}, timeouts {g.timeouts}, extra {g.extra_messages}")
+        if self.scenario is not None and self._phase_index >= 0:
+            parts.append(f"phase {self.scenario.phases[self._phase_index].name!r}")
+        return " | ".join(parts)
+
+    def summary(self) -> str:
+        """Shutdown summary line."""
+        now = self._clock()
+        st = self.pacer.stats(now, new_window=False)
+        s = self.session
+        ss = s.severity()
+        text = (f"summary: {st.sim_time_s:.3f} s of sim time in {st.wall_time_s:.2f} s wall "
+                f"(achieved RTF {st.rtf_total:.3g}); {self.published} periods published, "
+                f"{self.failed_periods} failed; SS {'n/a' if ss is None else f'{ss:.3f}'} "
+                f"({s.stick_slip_state()}); rejected inputs {s.rejected_total}; "
+                f"numerical failures {s.health.failures}; catch-up drops {st.catchup_drops}")
+        if self.lockstep is not None:
+            g = self.lockstep
+            text += (f"; lock-step periods {g.periods}, waits {g.waits}, timeouts {g.timeouts}, "
+                     f"extra messages {g.extra_messages}, disconnects {g.disconnects}")
+        if self.scenario is not None:
+            text += f"; scenario {self.scenario.name!r} {'finished' if self.finished else 'not finished'}"
+        return text
 
     def snapshot(self, now: float | None = None) -> DiagnosticsSnapshot:
         """Diagnostics for the window since the previous snapshot (stepping thread)."""
@@ -215,35 +450,55 @@ class RigRunner:
         if s.health_error():
             level = ERROR
             problems.append(f"numerical failure: {s.health.last_error}; state reset")
-        if drops:
+        if drops:  # overruns the pacer absorbs within max_catchup_s are counted, not a fault
             level = max(level, WARN)
-            problems.append("simulation cannot keep real time (catch-up capped)")
-        elif overruns:
-            level = max(level, WARN)
-            problems.append(f"{overruns} overrun(s)")
+            problems.append(f"simulation cannot keep real time: backlog beyond max_catchup_s dropped "
+                            f"{drops} time(s)")
         if rejected:
             level = max(level, WARN)
             problems.append(f"{rejected} setpoint(s) rejected: {s.last_rejection}")
+        extra: dict[str, str] = {}
+        if self.lockstep is not None:
+            g = self.lockstep
+            timeouts = g.timeouts - self._win_timeouts
+            self._win_timeouts = g.timeouts
+            if timeouts:
+                level = max(level, WARN)
+                problems.append(f"lock-step: {timeouts} timeout(s) waiting for the controller")
+            extra.update({k: str(v) for k, v in g.counters().items()})
+            extra["lockstep_wait_wall_s"] = f"{g.wait_wall_s:.3f}"
+        for check in self.health_checks:
+            lvl, msg, vals = check()
+            level = max(level, lvl)
+            if msg:
+                problems.append(msg)
+            extra.update(vals)
         message = "; ".join(problems) if problems else f"running, {state}"
         h = s.health
+        mean_top = s.top_mean.mean()
         values = {
             "sim_time_s": f"{st.sim_time_s:.4f}",
-            "real_time_factor_target": f"{p.real_time_factor:g}",
+            "real_time_factor_target": "lockstep" if self.lockstep is not None else f"{p.real_time_factor:g}",
             "real_time_factor_achieved": f"{st.rtf_window:.5f}",
             "real_time_factor_achieved_total": f"{st.rtf_total:.5f}",
             "lag_s": f"{st.lag_s:.6f}",
             "overruns": str(st.overruns),
+            "overruns_window": str(overruns),
             "publish_periods": str(st.periods),
             "catchup_drops": str(st.catchup_drops),
             "dropped_wall_time_s": f"{st.dropped_wall_s:.6f}",
             "stick_slip_state": state,
             "bit_sticking": str(s.sticking).lower(),
             "stick_slip_severity": "n/a" if ss is None else f"{ss:.4f}",
+            "mean_top_drive_speed_rad_s": "n/a" if not math.isfinite(mean_top) else f"{mean_top:.6g}",
             "stick_events": str(s.stick_count),
             "stick_slip_frequency_hz": f"{s.stick_slip_frequency_hz():.5f}",
             "ss_window_s": f"{s.cfg.ss_window_s:g}",
             "speed_setpoint_rad_s": f"{s.speed_setpoint_rad_s:.6g}",
             "wob_setpoint_n": f"{s.wob_setpoint_n:.6g}",
+            "speed_reference_rad_s": f"{s.speed_reference_rad_s:.6g}",
+            "wob_reference_n": f"{s.wob_reference_n:.6g}",
+            "rock_strength_factor": f"{s.cfg.rock_strength_factor:g}",
             "rejected_inputs": str(s.rejected_total),
             "rejected_speed_setpoints": str(s.rejected["speed"]),
             "rejected_wob_setpoints": str(s.rejected["wob"]),
@@ -253,5 +508,10 @@ class RigRunner:
             "last_numerical_error": h.last_error,
             "model": law_label(s.cfg),
             "publish_rate_hz": f"{1.0 / (self.k * s.dt_s):g}",
+            "mode": "lockstep" if self.lockstep is not None else "free_running",
+            **extra,
         }
+        if self.scenario is not None:
+            values["scenario"] = self.scenario.name
+            values["scenario_phase"] = self.scenario.phases[max(self._phase_index, 0)].name
         return DiagnosticsSnapshot(level, message, values, s.time_ns)

@@ -11,9 +11,13 @@ top-drive model (``cfg.top_drive``: first-order loop + acceleration limit, its O
 ROM). Bad ones (NaN, inf, negative WOB, outside the limits) are rejected and counted; the last good
 value stays in force.
 
-Severity. SS = (w_max - w_min) / (2 |Omega_set|) (Sec. 4) over the last ``ss_window_s`` of sim
-time, from the kernel's per-call running min/max of the bit speed (``Simulator.stats``, reset after
-every chunk), kept in two monotonic deques (O(1) amortised per chunk).
+Severity. SS = (w_max - w_min) / (2 |Omega_mean|) (Sec. 4) over the last ``ss_window_s`` of sim
+time, Omega_mean the MEAN top-drive speed over the same window (so a controller that modulates the
+speed is scored by the speed it actually drove, not its latest setpoint). w_max / w_min come from
+the kernel's per-call running min/max of the bit speed (``Simulator.stats``, reset after every
+chunk), kept in two monotonic deques; Omega_mean is the step-weighted mean of the chunks' top-drive
+speed (trapezoid of the chunk's start and end speed, exact while the top drive is steady), kept as
+a running sum (O(1) amortised per chunk).
 
 Numerical health. If the kernel reports status != OK after a chunk (non-finite state, runaway, no
 root; see ``Simulator.status``), or any output is non-finite, the chunk's outputs are discarded
@@ -30,6 +34,7 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field, replace
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import NamedTuple
 
@@ -37,10 +42,11 @@ import numpy as np
 
 from ..model import Simulator, build_rom, kernel, load_string_config, make_law
 from ..model.config import StringConfig
+from ..model.laws import BitRockLaw
 from ..model.simulator import DT_PAPER_S, STATUS_TEXT
 from ..model.units import rpm_to_rad_s
 
-__all__ = ["RigSample", "RigSession", "SessionConfig", "SetpointResult", "SlidingExtrema"]
+__all__ = ["RigSample", "RigSession", "SessionConfig", "SetpointResult", "SlidingExtrema", "SlidingMean"]
 
 DT_NS = 500_000  # 5e-4 s in ns: sim time = steps * DT_NS exactly
 
@@ -60,6 +66,7 @@ class SessionConfig:
     min_speed_setpoint_rad_s: float = 0.0
     max_speed_setpoint_rad_s: float = rpm_to_rad_s(300.0)
     max_wob_n: float = 500e3
+    rock_strength_factor: float = 1.0        # multiplies the law's b0 (Simulator.set_rock_factor)
     stick_fraction: float = 0.05             # bit "sticks" below this fraction of |Omega_set|
     rearm_fraction: float = 0.5              # a new stick counts once the bit exceeded this fraction
     error_hold_s: float = 5.0                # ERROR stays on diagnostics this long after a failure
@@ -81,6 +88,8 @@ class SessionConfig:
         if not (math.isfinite(self.min_speed_setpoint_rad_s)
                 and self.min_speed_setpoint_rad_s <= self.max_speed_setpoint_rad_s):
             raise ValueError("need min_speed_setpoint_rad_s <= max_speed_setpoint_rad_s")
+        if not (math.isfinite(self.rock_strength_factor) and 0.0 < self.rock_strength_factor <= 10.0):
+            raise ValueError(f"rock_strength_factor must be in (0, 10], got {self.rock_strength_factor}")
         if not 0.0 < self.stick_fraction < self.rearm_fraction:
             raise ValueError("need 0 < stick_fraction < rearm_fraction")
         if not initial:
@@ -129,7 +138,8 @@ class SetpointResult:
 
 
 class RigSample(NamedTuple):
-    """Rig state at the end of a chunk (SI). ``severity`` is None while |Omega_set| ~ 0."""
+    """Rig state at the end of a chunk (SI). ``severity`` is None while |Omega_mean| ~ 0; the
+    references are the driller's (scenario or initial) speed [rad/s] and WOB [N]."""
 
     steps: int
     time_ns: int
@@ -140,6 +150,8 @@ class RigSample(NamedTuple):
     bit_torque_nm: float
     surface_torque_nm: float
     severity: float | None
+    speed_reference_rad_s: float = math.nan
+    wob_reference_n: float = math.nan
 
     @property
     def time_s(self) -> float:
@@ -179,6 +191,37 @@ class SlidingExtrema:
         return self._min[0][1], self._max[0][1]
 
 
+class SlidingMean:
+    """Step-weighted mean over a sliding window of (time, sum, count) chunk summaries."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = float(window_s)
+        self._q: deque[tuple[float, float, int]] = deque()
+        self._sum = 0.0
+        self._n = 0
+        self._pushes = 0
+
+    def clear(self) -> None:
+        self._q.clear()
+        self._sum, self._n = 0.0, 0
+
+    def push(self, t_s: float, total: float, n: int) -> None:
+        self._q.append((t_s, total, n))
+        self._sum += total
+        self._n += n
+        cut = t_s - self.window_s
+        while self._q and self._q[0][0] <= cut:
+            _, a, b = self._q.popleft()
+            self._sum -= a
+            self._n -= b
+        self._pushes += 1
+        if self._pushes % 4096 == 0:  # re-sum exactly now and then: no drift over long runs
+            self._sum = math.fsum(a for _, a, _ in self._q)
+
+    def mean(self) -> float:
+        return self._sum / self._n if self._n > 0 else math.nan
+
+
 @dataclass
 class HealthState:
     """Numerical health as shown on diagnostics."""
@@ -186,6 +229,9 @@ class HealthState:
     failures: int = 0
     last_error: str = ""
     last_error_time_ns: int = -1
+
+
+_ACCEPTED = SetpointResult(True)
 
 
 @dataclass
@@ -199,7 +245,10 @@ class RigSession:
     """One rig: a ``Simulator(n_points=1)`` plus setpoints, severity window, state and health.
 
     ``cfg`` is validated at construction (ValueError on problems, ConfigError for a bad string
-    file). ``string`` overrides ``cfg.string_config`` with an already loaded StringConfig.
+    file). ``string`` overrides ``cfg.string_config`` with an already loaded StringConfig. A string
+    config that carries an identified law (optional attribute ``law``) is used instead of
+    ``make_law(cfg.model, ...)``; later changes of ``model``/``beta1``/``beta2`` then set the
+    hysteresis of that law.
     """
 
     def __init__(self, cfg: SessionConfig, string: StringConfig | None = None) -> None:
@@ -207,40 +256,95 @@ class RigSession:
         self.cfg = cfg
         self.string = string or load_string_config(Path(cfg.string_config) if cfg.string_config else None)
         self.rom = build_rom(self.string)
-        self.sim = Simulator(self.rom, make_law(cfg.model, cfg.beta1, cfg.beta2), dt=DT_PAPER_S,
-                             scheme=cfg.scheme, top_drive=self.string.top_drive, n_points=1)
+        self._config_law = getattr(self.string, "law", None)
+        self.sim = Simulator(self.rom, self._law(cfg, initial=True), dt=DT_PAPER_S, scheme=cfg.scheme,
+                             top_drive=self.string.top_drive, n_points=1)
+        self.sim.set_rock_factor(cfg.rock_strength_factor)
         self.dt_s = DT_PAPER_S
         self.speed_setpoint_rad_s = float(cfg.initial_speed_rad_s)
         self.wob_setpoint_n = float(cfg.initial_wob_n)
+        self.speed_reference_rad_s = self.speed_setpoint_rad_s   # the driller's (scenario) values
+        self.wob_reference_n = self.wob_setpoint_n
         self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 6, 10 (Simulator.reset)
         self.sim.advance(0)  # load/compile the kernel now, not in the paced loop
         self._phi_bt = np.ascontiguousarray(np.stack([self.rom.phi_bit, self.rom.phi_top]))  # (2, m)
         self.steps = 0                 # total steps since start (never reset)
         self._angle_offset = 0.0       # top-drive angle carried over numerical resets
         self.window = SlidingExtrema(cfg.ss_window_s)
+        self.top_mean = SlidingMean(cfg.ss_window_s)
         self.health = HealthState()
+        self._lock = threading.Lock()
+        self._pending = _Pending()
+        self._stick_onsets_ns: deque[int] = deque(maxlen=16)
+        self._clear_stats()
+        self.last_sample: RigSample | None = None
+
+    def _law(self, cfg: SessionConfig, initial: bool = False):
+        base = self._config_law
+        if base is None:
+            return make_law(cfg.model, cfg.beta1, cfg.beta2)
+        if initial:
+            return base
+        fields = {f.name: getattr(base, f.name) for f in dataclass_fields(BitRockLaw)}
+        fields.update(beta1=cfg.beta1 if cfg.model == "hysteretic" else 0.0, beta2=cfg.beta2)
+        return BitRockLaw(**fields)
+
+    def _clear_stats(self) -> None:
         self.rejected = {"speed": 0, "wob": 0}
         self.last_rejection = ""
         self.accepted = {"speed": 0, "wob": 0}
-        self._lock = threading.Lock()
-        self._pending = _Pending()
         self.stick_count = 0           # stick onsets (Schmitt trigger on chunk min / max)
         self._armed = False
-        self._stick_onsets_ns: deque[int] = deque(maxlen=16)
+        self._stick_onsets_ns.clear()
         self._last_stick_ns = -1
         self.sticking = False
-        self.last_sample: RigSample | None = None
+        self.window.clear()
+        self.top_mean.clear()
 
     # -- configuration (stepping thread) -----------------------------------------------------
-    def reconfigure(self, **changes: object) -> None:
-        """Apply new limits / window / law parameters (validated; the state is kept)."""
+    def reconfigure(self, **changes: object) -> list[str]:
+        """Apply new limits / window / law / rock factor (validated; the state is kept).
+
+        Active setpoints outside new limits are clamped to them; returns one note per clamp."""
         new = replace(self.cfg, **changes)
         new.validate(initial=False)
         if (new.model, new.beta1, new.beta2) != (self.cfg.model, self.cfg.beta1, self.cfg.beta2):
-            self.sim.set_law(make_law(new.model, new.beta1, new.beta2))
+            self.sim.set_law(self._law(new))
         if new.ss_window_s != self.cfg.ss_window_s:
             self.window.window_s = new.ss_window_s
+            self.top_mean.window_s = new.ss_window_s
+        if new.rock_strength_factor != self.cfg.rock_strength_factor:
+            self.sim.set_rock_factor(new.rock_strength_factor)
         self.cfg = new
+        return self._clamp_to_limits()
+
+    def set_rock_factor(self, factor: float) -> None:
+        """Rock-strength factor (b0 multiplier) from the next step (scenario formation change)."""
+        self.cfg = replace(self.cfg, rock_strength_factor=float(factor))
+        self.cfg.validate(initial=False)
+        self.sim.set_rock_factor(factor)
+
+    def _clamp_to_limits(self) -> list[str]:
+        c = self.cfg
+        notes = []
+        sp = min(max(self.speed_setpoint_rad_s, c.min_speed_setpoint_rad_s), c.max_speed_setpoint_rad_s)
+        if sp != self.speed_setpoint_rad_s:
+            notes.append(f"active speed setpoint {self.speed_setpoint_rad_s:g} rad/s outside the new "
+                         f"limits [{c.min_speed_setpoint_rad_s:g}, {c.max_speed_setpoint_rad_s:g}]: "
+                         f"clamped to {sp:g} rad/s")
+        wob = min(self.wob_setpoint_n, c.max_wob_n)
+        if wob != self.wob_setpoint_n:
+            notes.append(f"active WOB setpoint {self.wob_setpoint_n:g} N above the new max_wob_n: "
+                         f"clamped to {wob:g} N")
+        with self._lock:  # queued values obey the new limits too
+            p = self._pending
+            if p.speed is not None:
+                p.speed = min(max(p.speed, c.min_speed_setpoint_rad_s), c.max_speed_setpoint_rad_s)
+            if p.wob is not None:
+                p.wob = min(p.wob, c.max_wob_n)
+        if notes:
+            self.command(speed_rad_s=sp, wob_n=wob)
+        return notes
 
     # -- setpoints (any thread) --------------------------------------------------------------
     def submit_speed(self, value: float, tag: object = None) -> SetpointResult:
@@ -250,6 +354,11 @@ class RigSession:
     def submit_wob(self, value: float, tag: object = None) -> SetpointResult:
         """Weight on bit [N]; queued for the next step if valid."""
         return self._submit("wob", value, _wob_problem(value, self.cfg), tag)
+
+    def submit(self, kind: str, value: float, tag: object = None) -> bool:
+        """O(1) form for subscription callbacks: validate, count, queue; True if accepted."""
+        problem = _speed_problem(value, self.cfg) if kind == "speed" else _wob_problem(value, self.cfg)
+        return self._submit(kind, value, problem, tag) is _ACCEPTED
 
     def _submit(self, kind: str, value: float, problem: str | None, tag: object) -> SetpointResult:
         with self._lock:
@@ -264,36 +373,55 @@ class RigSession:
                 self._pending.speed = float(value)
             else:
                 self._pending.wob = float(value)
-        return SetpointResult(True)
+        return _ACCEPTED
 
     @property
     def rejected_total(self) -> int:
         return self.rejected["speed"] + self.rejected["wob"]
 
-    def take_pending(self) -> list:
-        """Apply queued setpoints to the simulator; returns the tags submitted since last call."""
+    def take_pending(self, apply_speed: bool = True, apply_wob: bool = True) -> list:
+        """Apply queued setpoints (those kinds allowed) to the simulator; returns the tags
+        submitted since the last call (queued values of a kind not applied are discarded)."""
         with self._lock:
             p, self._pending = self._pending, _Pending()
-        if p.speed is not None:
-            self.speed_setpoint_rad_s = p.speed
-        if p.wob is not None:
-            self.wob_setpoint_n = p.wob
-        if p.speed is not None or p.wob is not None:
-            self.sim.set_setpoints(omega_set_rad_s=self.speed_setpoint_rad_s, wob_n=self.wob_setpoint_n)
+        self.command(speed_rad_s=p.speed if apply_speed else None, wob_n=p.wob if apply_wob else None)
         return p.tags
+
+    def command(self, speed_rad_s: float | None = None, wob_n: float | None = None) -> None:
+        """Set the commanded setpoints directly (stepping thread; scenario references, clamps)."""
+        changed = False
+        if speed_rad_s is not None and speed_rad_s != self.speed_setpoint_rad_s:
+            self.speed_setpoint_rad_s = float(speed_rad_s)
+            changed = True
+        if wob_n is not None and wob_n != self.wob_setpoint_n:
+            self.wob_setpoint_n = float(wob_n)
+            changed = True
+        if changed:
+            self.sim.set_setpoints(omega_set_rad_s=self.speed_setpoint_rad_s, wob_n=self.wob_setpoint_n)
+
+    def reset(self, speed_rad_s: float | None = None, wob_n: float | None = None) -> None:
+        """Back to the initial condition (Eq. 6, 10) at the current parameters, at the initial
+        setpoints (or those given); statistics and the SS window are cleared, queued inputs
+        dropped. Sim time keeps running (``/clock`` stays monotonic)."""
+        sp = self.cfg.initial_speed_rad_s if speed_rad_s is None else speed_rad_s
+        wob = self.cfg.initial_wob_n if wob_n is None else wob_n
+        with self._lock:
+            self._pending = _Pending(tags=self._pending.tags)
+        last = self.last_sample
+        self._angle_offset = last.top_angle_rad if last is not None else self._angle_offset
+        self.speed_setpoint_rad_s, self.wob_setpoint_n = float(sp), float(wob)
+        self.speed_reference_rad_s, self.wob_reference_n = float(sp), float(wob)
+        self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)
+        self._clear_stats()
+        self.last_sample = None
 
     # -- stepping (stepping thread) ------------------------------------------------------------
     @property
     def time_ns(self) -> int:
         return self.steps * DT_NS
 
-    def advance(self, steps: int) -> RigSample | None:
-        """Advance ``steps`` (> 0) steps; the sample at the end, or None after a numerical failure."""
+    def _state_values(self) -> tuple[tuple[float, ...], float]:
         sim = self.sim
-        sim.reset_stats()
-        sim.advance(steps)
-        self.steps += steps
-        lo, hi = sim.stats[0, :2].tolist()  # kernel.ST_MIN_BIT_SPEED, ST_MAX_BIT_SPEED
         row = sim.s[0].tolist()
         u_bit, u_top = (self._phi_bt @ sim.q[0]).tolist()
         torque = row[kernel.S_BIT_TORQUE]
@@ -303,6 +431,29 @@ class RigSession:
                                                  - rom.surface_static_w * row[kernel.S_OMEGA_TOP_DOT])
         vals = (row[kernel.S_THETA_TOP], row[kernel.S_OMEGA_TOP], row[kernel.S_THETA_TOP] + u_bit,
                 row[kernel.S_BIT_SPEED], torque, surface)
+        return vals, row[kernel.S_OMEGA_TOP]
+
+    def _make_sample(self, vals: tuple[float, ...]) -> RigSample:
+        sample = RigSample(self.steps, self.time_ns, vals[0] + self._angle_offset, vals[1],
+                           vals[2] + self._angle_offset, vals[3], vals[4], vals[5], self.severity(),
+                           self.speed_reference_rad_s, self.wob_reference_n)
+        self.last_sample = sample
+        return sample
+
+    def current_sample(self) -> RigSample | None:
+        """The state now, without stepping (the t = 0 state published before the first step)."""
+        vals, _ = self._state_values()
+        return self._make_sample(vals) if math.isfinite(sum(vals)) else None
+
+    def advance(self, steps: int) -> RigSample | None:
+        """Advance ``steps`` (> 0) steps; the sample at the end, or None after a numerical failure."""
+        sim = self.sim
+        top_before = float(sim.s[0, kernel.S_OMEGA_TOP])
+        sim.reset_stats()
+        sim.advance(steps)
+        self.steps += steps
+        lo, hi = sim.stats[0, :2].tolist()  # kernel.ST_MIN_BIT_SPEED, ST_MAX_BIT_SPEED
+        vals, top_after = self._state_values()
         # any NaN/inf makes the sum non-finite; finite values are far below overflow (|w| <= 1e4)
         if int(sim.status[0]) != kernel.STATUS_OK or not math.isfinite(sum(vals) + lo + hi):
             self._numerical_failure()
@@ -310,23 +461,27 @@ class RigSession:
         t_ns = self.time_ns
         t_s = t_ns * 1e-9
         self.window.push(t_s, lo, hi)
+        self.top_mean.push(t_s, 0.5 * (top_before + top_after) * steps, steps)
         self._update_stick(lo, hi, t_ns)
-        self.sticking = vals[3] < self.cfg.stick_fraction * abs(self.speed_setpoint_rad_s)
-        sample = RigSample(self.steps, t_ns, vals[0] + self._angle_offset, vals[1],
-                           vals[2] + self._angle_offset, vals[3], vals[4], vals[5], self.severity())
-        self.last_sample = sample
-        return sample
+        self.sticking = vals[3] < self.cfg.stick_fraction * abs(self.mean_top_speed_rad_s())
+        return self._make_sample(vals)
+
+    def mean_top_speed_rad_s(self) -> float:
+        """Mean top-drive speed over the SS window [rad/s] (the current speed before any step)."""
+        m = self.top_mean.mean()
+        return m if math.isfinite(m) else float(self.sim.s[0, kernel.S_OMEGA_TOP])
 
     def severity(self) -> float | None:
-        """Rolling SS over the last ``ss_window_s`` (Sec. 4); None if |Omega_set| < 1e-6 rad/s."""
-        om = abs(self.speed_setpoint_rad_s)
+        """Rolling SS over the last ``ss_window_s`` (Sec. 4) with Omega = the mean top-drive speed
+        over the same window; None if |Omega| < 1e-6 rad/s or nothing was stepped yet."""
+        om = abs(self.top_mean.mean())
         lo, hi = self.window.extrema()
-        if om < 1e-6 or not math.isfinite(lo):
+        if not (math.isfinite(lo) and om >= 1e-6):
             return None
         return (hi - lo) / (2.0 * om)
 
     def _update_stick(self, lo: float, hi: float, t_ns: int) -> None:
-        om = abs(self.speed_setpoint_rad_s)
+        om = abs(self.mean_top_speed_rad_s())
         low, high = self.cfg.stick_fraction * om, self.cfg.rearm_fraction * om
         if hi > high:
             self._armed = True
@@ -339,7 +494,7 @@ class RigSession:
 
     def stick_slip_state(self) -> str:
         """'stick_slip' (a stick phase within the SS window), 'torsional_oscillation' (SS >= 0.5,
-        no stick), 'stable' (SS < 0.5) or 'stopped' (|Omega_set| ~ 0)."""
+        no stick), 'stable' (SS < 0.5) or 'stopped' (|Omega_mean| ~ 0 or no data yet)."""
         ss = self.severity()
         if ss is None:
             return "stopped"
@@ -367,6 +522,7 @@ class RigSession:
         self._angle_offset = last.top_angle_rad if last is not None else self._angle_offset
         self.sim.reset(self.speed_setpoint_rad_s, self.wob_setpoint_n)  # Eq. 6, 10 (Simulator.reset)
         self.window.clear()
+        self.top_mean.clear()
         self._armed = False
         self._last_stick_ns = -1
         self._stick_onsets_ns.clear()

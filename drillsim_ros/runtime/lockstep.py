@@ -1,0 +1,176 @@
+"""Lock-step gate: the sim waits, after publishing each period's state, for its controllers (no rclpy).
+
+Semantics (the node wires the callables to ROS; see docs/sim_node.md, "Lock-step"):
+
+- A setpoint *kind* (``"speed"``, ``"wob"``) is *connected* while its topic has at least one matched
+  publisher (``connected()``, polled by the stepping thread at most every ``poll_s`` of wall time).
+- :meth:`LockstepGate.open` starts a period; it is called right BEFORE the period's state is
+  published. The first message per kind received after it is that kind's *answer* (valid or not:
+  a rejected value is an answer too); later ones in the same period are counted as
+  ``extra_messages``.
+- :meth:`LockstepGate.wait` returns once every connected kind has answered, or after ``timeout_s``
+  of wall time (counted in ``timeouts``; the sim proceeds with the last setpoints). A kind whose
+  publishers all disappear during a wait is no longer waited for (counted in ``disconnects``).
+- Start: :meth:`wait_ready` blocks until at least ``min_controllers`` kinds are connected and
+  ``listening()`` (a state topic has a subscriber), then for ``settle_s`` of wall time (discovery
+  completes both ways), re-checking the condition at the end.
+
+:meth:`answer` is O(1) and thread-safe (it runs in the subscription callback); the waiting thread is
+woken through a plain lock (cheap) only when the period's answer set becomes complete.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+__all__ = ["KINDS", "LockstepGate"]
+
+KINDS = ("speed", "wob")
+
+
+class _Signal:
+    """Auto-reset wake-up: ``set`` releases a held lock, ``wait`` re-acquires it (with timeout)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lock.acquire()
+
+    def set(self) -> None:
+        try:
+            self._lock.release()
+        except RuntimeError:  # already set
+            pass
+
+    def wait(self, timeout_s: float) -> bool:
+        return self._lock.acquire(timeout=max(timeout_s, 0.0))
+
+
+class LockstepGate:
+    """Answer accounting and waiting for the lock-step loop (see module docstring)."""
+
+    def __init__(self, connected: Callable[[], dict[str, bool]], listening: Callable[[], bool],
+                 *, min_controllers: int = 1, settle_s: float = 0.5, timeout_s: float = 2.0,
+                 poll_s: float = 0.05, clock: Callable[[], float] = time.monotonic) -> None:
+        if min_controllers < 0 or settle_s < 0.0 or not timeout_s > 0.0 or not poll_s > 0.0:
+            raise ValueError("need min_controllers >= 0, settle_s >= 0, timeout_s > 0, poll_s > 0")
+        self._connected_fn = connected
+        self._listening_fn = listening
+        self.min_controllers = int(min_controllers)
+        self.settle_s = float(settle_s)
+        self.timeout_s = float(timeout_s)
+        self.poll_s = float(poll_s)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._signal = _Signal()
+        self._answered: set[str] = set()
+        self._required: frozenset[str] = frozenset()
+        self._connected: dict[str, bool] = dict.fromkeys(KINDS, False)
+        self._polled_at = -1e300
+        self.periods = 0          # periods opened
+        self.waits = 0            # periods that had to wait for at least one answer
+        self.timeouts = 0
+        self.extra_messages = 0
+        self.disconnects = 0
+        self.answers = 0
+        self.wait_wall_s = 0.0    # total wall time spent waiting for answers
+        self.last_timeout_kinds: tuple[str, ...] = ()
+
+    # -- connection state (stepping thread) -------------------------------------------------------
+    def poll(self, force: bool = False) -> dict[str, bool]:
+        now = self._clock()
+        if force or now - self._polled_at >= self.poll_s:
+            self._connected = {k: bool(v) for k, v in self._connected_fn().items()}
+            self._polled_at = now
+        return self._connected
+
+    def connected_kinds(self) -> frozenset[str]:
+        return frozenset(k for k, v in self._connected.items() if v)
+
+    def _start_condition(self) -> bool:
+        return len(self.connected_kinds()) >= self.min_controllers and bool(self._listening_fn())
+
+    def wait_ready(self, stop: threading.Event, on_waiting: Callable[[float], None] | None = None) -> bool:
+        """Block until the start condition holds for ``settle_s``; False if ``stop`` was set first.
+
+        ``on_waiting(waited_s)`` is called about every 5 s while nothing is connected (for a log line).
+        """
+        t0 = self._clock()
+        next_note = t0 + 5.0
+        while not stop.is_set():
+            self.poll(force=True)
+            if self._start_condition():
+                if stop.wait(self.settle_s):
+                    return False
+                self.poll(force=True)
+                if self._start_condition():
+                    return True
+                continue
+            now = self._clock()
+            if on_waiting is not None and now >= next_note:
+                on_waiting(now - t0)
+                next_note = now + 5.0
+            stop.wait(0.02)
+        return False
+
+    # -- per period ---------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Start a period (call right before publishing its state)."""
+        self.poll()
+        with self._lock:
+            self._answered = set()
+            self._required = self.connected_kinds()
+        self.periods += 1
+
+    def answer(self, kind: str) -> None:
+        """A message of ``kind`` arrived (any thread, O(1))."""
+        with self._lock:
+            if kind in self._answered:
+                self.extra_messages += 1
+                return
+            self._answered.add(kind)
+            self.answers += 1
+            complete = self._required <= self._answered
+        if complete:
+            self._signal.set()
+
+    def _missing(self) -> frozenset[str]:
+        with self._lock:
+            return self._required - self._answered
+
+    def wait(self, stop: threading.Event) -> bool:
+        """Wait for this period's answers; True if complete, False on timeout or stop."""
+        if not self._missing():
+            return True
+        self.waits += 1
+        t0 = self._clock()
+        deadline = t0 + self.timeout_s
+        try:
+            while True:
+                now = self._clock()
+                if now >= deadline:
+                    self.timeouts += 1
+                    self.last_timeout_kinds = tuple(sorted(self._missing()))
+                    return False
+                self._signal.wait(min(self.poll_s, deadline - now))
+                missing = self._missing()
+                if not missing:
+                    return True
+                if stop.is_set():
+                    return False
+                conn = self.poll()
+                gone = {k for k in missing if not conn.get(k, False)}
+                if gone:  # a controller left: stop waiting for its topic
+                    self.disconnects += len(gone)
+                    with self._lock:
+                        self._required = self._required - gone
+                    if not self._missing():
+                        return True
+        finally:
+            self.wait_wall_s += self._clock() - t0
+
+    def counters(self) -> dict[str, int]:
+        return {"lockstep_periods": self.periods, "lockstep_waits": self.waits,
+                "lockstep_timeouts": self.timeouts, "lockstep_extra_messages": self.extra_messages,
+                "lockstep_disconnects": self.disconnects, "lockstep_answers": self.answers}

@@ -1,0 +1,88 @@
+"""A trivial lock-step controller written against the plain topics (what a user would write).
+
+Answers every ``top_drive/torque`` message with one ``top_drive/speed_setpoint`` (default QoS):
+speed = reference + gain * (surface torque - torque at the first message) [rad/s], a deterministic
+function of the state. ``--wob`` also answers on ``wob_setpoint`` with the WOB reference.
+``--latched`` publishes with transient-local QoS instead. ``--stop-after N`` exits after N answers.
+
+    python test/lockstep_controller.py [--gain 1e-5] [--wob] [--latched] [--stop-after N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import rclpy
+import rclpy.executors
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+
+
+class TrivialController(Node):
+    def __init__(self, args: argparse.Namespace) -> None:
+        super().__init__(args.name)
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL) if args.latched else 10
+        self.gain = args.gain
+        self.ref = 4.0 * 3.141592653589793
+        self.wob_ref = 245e3
+        self.t0: float | None = None
+        self.answers = 0
+        self.stop_after = args.stop_after
+        self.pub = self.create_publisher(Float64, "top_drive/speed_setpoint", qos)
+        self.pub_wob = self.create_publisher(Float64, "wob_setpoint", qos) if args.wob else None
+        self.create_subscription(Float64, "top_drive/speed_reference", self._on_ref, 10)
+        self.create_subscription(Float64, "wob_reference", self._on_wob_ref, 10)
+        self.create_subscription(Float64, "top_drive/torque", self._on_torque, 10)
+
+    def _on_ref(self, msg: Float64) -> None:
+        self.ref = msg.data
+
+    def _on_wob_ref(self, msg: Float64) -> None:
+        self.wob_ref = msg.data
+
+    def _on_torque(self, msg: Float64) -> None:
+        if self.t0 is None:
+            self.t0 = msg.data
+        self.pub.publish(Float64(data=self.ref + self.gain * (msg.data - self.t0)))
+        if self.pub_wob is not None:
+            self.pub_wob.publish(Float64(data=self.wob_ref))
+        self.answers += 1
+        if self.stop_after and self.answers >= self.stop_after:
+            raise SystemExit(0)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--gain", type=float, default=1e-5)
+    ap.add_argument("--wob", action="store_true")
+    ap.add_argument("--latched", action="store_true")
+    ap.add_argument("--stop-after", type=int, default=0)
+    ap.add_argument("--name", default="trivial_controller")
+    args = ap.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:])
+    rclpy.init()
+    node = TrivialController(args)
+    try:
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor()
+    except ImportError:
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, SystemExit, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
