@@ -89,10 +89,14 @@ def run_scenario(controller: TorqueFeedbackController | None, scenario: str | Sc
     sim.reset(st.speed_reference_rad_s, st.wob_reference_n)
     n = round(scn.duration_s / control_period_s)
     out = np.zeros((8, n))
+    u = st.speed_reference_rad_s
+    if controller is not None:  # lock-step: the t = 0 state is answered before the first step
+        u = controller.update(float(sim.surface_torque_nm[0]), st.speed_reference_rad_s)
+    sim.set_setpoints(u if st.controller_on else st.speed_reference_rad_s)
     for k in range(n):
         sim.advance(steps)
         t = float(sim.surface_torque_nm[0])
-        st = scn.state_at(float(sim.time_s[0]))   # what applies over the next period
+        st = scn.state_at(round((k + 1) * steps * sim.dt, 9))  # over the next period (exact time)
         ref = st.speed_reference_rad_s
         u = controller.update(t, ref) if controller is not None else ref
         sim.set_setpoints(u if st.controller_on else ref, st.wob_reference_n)

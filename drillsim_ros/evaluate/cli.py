@@ -51,9 +51,17 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _slug(argv: list[str]) -> str:
-    names = [a for a in argv[1:] if not a.startswith("-")] or [argv[0]]
-    base = Path(names[-1]).name
-    base = base[:-3] if base.endswith(".py") else base
+    """A short run name from a command: its script (``x.py``), else the word after ``-m <module>``
+    (``python -m drillsim_ros soft_torque`` -> soft_torque) or the module, else the program."""
+    scripts = [a for a in argv if a.endswith(".py")]
+    if scripts:
+        base = Path(scripts[0]).stem
+    elif "-m" in argv[:-1]:
+        i = argv.index("-m")
+        rest = argv[i + 2:i + 3]
+        base = rest[0] if rest and not rest[0].startswith("-") else argv[i + 1].rsplit(".", 1)[-1]
+    else:
+        base = Path(argv[0]).name
     return re.sub(r"[^A-Za-z0-9_]+", "_", base).strip("_")[:32] or "controller"
 
 

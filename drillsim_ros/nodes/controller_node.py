@@ -21,9 +21,11 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParam
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64, String
 
 from ..controllers.base import TorqueFeedbackController
+from ..runtime.cdr import float64_cdr, float64_from_cdr
 from .controller_params import COMMON_PARAMETERS, Param
 
 __all__ = ["ControllerNode", "spin"]
@@ -62,10 +64,10 @@ class ControllerNode(Node):
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub = self.create_publisher(Float64, "top_drive/speed_setpoint", default)
         # reference subscribed first: when both are ready in one wait, the reference is taken first
-        self.create_subscription(Float64, "top_drive/speed_reference", self._on_reference, default)
-        self.create_subscription(Float64, "top_drive/torque", self._on_torque, default)
+        # raw CDR in and out (runtime/cdr.py): a lock-step round trip costs what rclpy's executor costs
+        self.create_subscription(Float64, "top_drive/speed_reference", self._on_reference, default, raw=True)
+        self.create_subscription(Float64, "top_drive/torque", self._on_torque, default, raw=True)
         self.create_subscription(String, "events", self._on_event, events)
-        self._out = Float64()
         self.get_logger().info(f"{summary}; {'enabled' if self.controller.enabled else 'disabled'}")
 
     # -- parameters: validate (no side effects), then apply --------------------------------------
@@ -98,15 +100,20 @@ class ControllerNode(Node):
                                    else "disabled: passing the reference through")
 
     # -- topics ----------------------------------------------------------------------------------
-    def _on_reference(self, msg: Float64) -> None:
-        if math.isfinite(msg.data):
-            self.reference_rad_s = float(msg.data)
+    @staticmethod
+    def _value(data: bytes) -> float:
+        x = float64_from_cdr(data)
+        return deserialize_message(data, Float64).data if x is None else x
+
+    def _on_reference(self, data: bytes) -> None:
+        x = self._value(data)
+        if math.isfinite(x):
+            self.reference_rad_s = x
             self._got_reference = True
 
-    def _on_torque(self, msg: Float64) -> None:
-        u = self.controller.update(msg.data, self.reference_rad_s)
-        self._out.data = u if math.isfinite(u) else self.reference_rad_s
-        self.pub.publish(self._out)  # always one answer per state (lock-step)
+    def _on_torque(self, data: bytes) -> None:
+        u = self.controller.update(self._value(data), self.reference_rad_s)
+        self.pub.publish(float64_cdr(u if math.isfinite(u) else self.reference_rad_s))  # one answer per state
         self.answers += 1
 
     def _on_event(self, msg: String) -> None:

@@ -1,0 +1,249 @@
+"""``evaluate`` / ``analyze``: metric definitions (analytic signals), phase splitting, and whole runs:
+the sim in lock-step with the reference controllers and a user-written controller over real DDS,
+a crashing controller and Ctrl-C (no orphans), the JSON contract, analyze == evaluate.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drillsim_ros.evaluate import STICK_FRACTION, RunData, Segment, load_run, phase_metrics, segments
+from drillsim_ros.evaluate.metrics import sliding_severity
+
+from conftest import REPO, exe_env, wait_for
+
+OMEGA = 4.0 * math.pi
+SHORT = """name: {name}
+description: "test: 20 s off, 60 s on"
+sim_parameters: {params}
+initial: {{speed_rpm: 120.0, wob_kn: 245.0}}
+phases:
+  - {{name: "off", duration_s: 20.0, controller_on: false}}
+  - {{name: "on", duration_s: 60.0, controller_on: true}}
+"""
+USER = f"python {REPO / 'test' / 'user_controller.py'}"
+PHASE_KEYS = {"name": str, "controller_on": bool, "duration_s": float, "ss": float, "stick_fraction": float,
+              "peak_surface_torque_nm": float, "rms_surface_torque_nm": float}
+
+
+# -- metric definitions on analytic signals ---------------------------------------------------------
+def test_ss_stick_fraction_and_time_to_suppress_on_analytic_signals():
+    t = np.arange(1, 8001) * 0.01                               # 80 s at 100 Hz, phase (0, 80]
+    amp = np.where(t <= 30.0, 1.5, 0.1)
+    bit = np.maximum(OMEGA * (1.0 + amp * np.sin(2 * np.pi * 0.5 * t)), 0.0)
+    top = np.full_like(t, OMEGA)
+    m = phase_metrics(Segment("p", 0, True, 0.0, 80.0), t, bit, top, 1000.0 + 0.0 * t, top)
+    assert m["ss"] == pytest.approx(0.1, abs=1e-3)              # last 30 s: (2 x 0.1 Omega) / (2 Omega)
+    # stick: 1 + 1.5 sin < STICK_FRACTION during 30 of 80 s -> (pi - 2 asin((1 - f) / 1.5)) / 2 pi
+    expect = (math.pi - 2 * math.asin((1 - STICK_FRACTION) / 1.5)) / (2 * math.pi) * 30.0 / 80.0
+    assert m["stick_fraction"] == pytest.approx(expect, abs=2e-3)
+    assert m["time_to_suppress_s"] == pytest.approx(40.0, abs=0.15)  # first 10 s window (almost) after 30 s
+    assert m["peak_surface_torque_nm"] == m["rms_surface_torque_nm"] == 1000.0
+    assert m["control_effort_rms_rad_s"] == 0.0 and m["ss_window_s"] == 30.0
+    # back above 0.3 at the end: not suppressed
+    bit2 = np.where(t > 75.0, OMEGA * (1 + np.sin(2 * np.pi * 0.5 * t)), bit)
+    assert phase_metrics(Segment("p", 0, True, 0.0, 80.0), t, bit2, top, 0 * t)["time_to_suppress_s"] is None
+
+
+def test_ss_uses_the_mean_top_drive_speed():
+    """A speed-modulating controller is scored with the mean top-drive speed (paper Sec. 4)."""
+    t = np.arange(1, 3001) * 0.01
+    top = OMEGA * (1.0 + 0.5 * np.sin(2 * np.pi * 0.2 * t))      # mean Omega over whole periods
+    bit = OMEGA * (1.0 + 0.2 * np.sin(2 * np.pi * 0.2 * t))
+    m = phase_metrics(Segment("p", 0, True, 0.0, 30.0), t, bit, top, 0 * t, np.full_like(t, OMEGA))
+    assert m["ss"] == pytest.approx(0.2, abs=1e-3)
+    assert m["top_speed_excursion_rad_s"] == pytest.approx(0.5 * OMEGA, rel=1e-3)
+    assert m["control_effort_rms_rad_s"] == pytest.approx(0.5 * OMEGA / math.sqrt(2), rel=1e-3)
+    te, ss = sliding_severity(t, bit, top, 10.0)
+    assert te[0] == pytest.approx(10.0) and np.allclose(ss, 0.2, atol=2e-3)
+
+
+def _run(events, n=1000, setpoint_times=()):
+    t = np.arange(n) * 0.1
+    z = np.zeros(n)
+    return RunData("x.mcap", t, z + 1, z + 1, z, z, None, np.array(setpoint_times, float),
+                   np.ones(len(setpoint_times)), events=events)
+
+
+def test_segments_follow_phase_reset_and_end_events():
+    ev = [{"event": "start", "sim_time_s": 0.0, "scenario": "s"},
+          {"event": "phase", "sim_time_s": 0.0, "name": "a", "index": 0, "controller_on": False},
+          {"event": "phase", "sim_time_s": 20.0, "name": "b", "index": 1, "controller_on": True},
+          {"event": "reset", "sim_time_s": 50.0},
+          {"event": "phase", "sim_time_s": 50.0, "name": "a", "index": 0, "controller_on": False},
+          {"event": "end", "sim_time_s": 90.0}]
+    segs = segments(_run(ev))
+    assert [(s.name, s.controller_on, s.start_s, s.end_s) for s in segs] == [
+        ("a", False, 0.0, 20.0), ("b", True, 20.0, 50.0), ("a", False, 50.0, 90.0)]
+    plain = segments(_run([{"event": "reset", "sim_time_s": 40.0}], setpoint_times=[45.0]))
+    assert [(s.name, s.controller_on) for s in plain] == [("all", False), ("after_reset_1", True)]
+
+
+def test_analyze_refuses_what_is_not_a_sim_recording(tmp_path):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap at all")
+    r = subprocess.run([sys.executable, "-m", "drillsim_ros", "analyze", str(bad)], cwd=REPO, env=exe_env(),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "x.mcap" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--controller", "python -m drillsim_ros ztorque", "--scenario", "no_such_scenario"], "paper_rig"),
+    (["--controller", "no-such-program-xyz --fast"], "not found"),
+    (["--controller", "python 'unbalanced"], "cannot parse")])
+def test_evaluate_refuses_bad_input(tmp_path, args, needle):
+    r = subprocess.run([sys.executable, "-m", "drillsim_ros", "evaluate", *args, "--out", str(tmp_path)],
+                       cwd=REPO, env=exe_env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and needle in r.stderr, r.stderr
+
+
+# -- whole runs over real DDS -------------------------------------------------------------------------
+def _evaluate(out: Path, scenario: Path, *controllers: str, timeout_s: float = 600.0) -> tuple[int, dict]:
+    cmd = [sys.executable, "-m", "drillsim_ros", "evaluate", "--scenario", str(scenario), "--out", str(out)]
+    for c in controllers:
+        cmd += ["--controller", c]
+    r = subprocess.run(cmd, cwd=REPO, env=exe_env(), capture_output=True, text=True, timeout=timeout_s)
+    assert (out / "scorecard.json").exists(), r.stdout + r.stderr
+    return r.returncode, json.loads((out / "scorecard.json").read_text())
+
+
+def _check_schema(card: dict) -> None:
+    assert isinstance(card["scenario"], str) and isinstance(card["runs"], list)
+    for run in card["runs"]:
+        assert isinstance(run["controller"], str) and isinstance(run["ok"], bool)
+        assert run["error"] is None or isinstance(run["error"], str)
+        assert isinstance(run["wall_s"], float) and isinstance(run["mcap"], str)
+        assert isinstance(run["lockstep_timeouts"], int)
+        for ph in run["phases"]:
+            for k, typ in PHASE_KEYS.items():
+                assert isinstance(ph[k], typ), (k, ph[k])
+            assert ph["time_to_suppress_s"] is None or isinstance(ph["time_to_suppress_s"], float)
+
+
+@pytest.fixture(scope="module")
+def hysteretic_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("eval_h014")
+    scn = d / "short_h014.yaml"
+    scn.write_text(SHORT.format(name="short_h014", params="{model: hysteretic, beta1: 0.14}"))
+    code, card = _evaluate(d / "out", scn, "python -m drillsim_ros ztorque",
+                           "python -m drillsim_ros soft_torque", USER)
+    return d, code, card
+
+
+def test_reference_and_user_controllers_in_lockstep_hysteretic(hysteretic_runs):
+    """Paper's rig, beta1 = 0.14: SS > 1 without control, < 0.3 within 60 s with each controller
+    (ours as nodes, and a user's script that knows nothing of our package)."""
+    d, code, card = hysteretic_runs
+    _check_schema(card)
+    assert code == 0, card
+    assert [r["controller"] for r in card["runs"]] == ["python -m drillsim_ros ztorque",
+                                                       "python -m drillsim_ros soft_torque", USER]
+    for r in card["runs"]:
+        assert r["ok"] and r["error"] is None and r["lockstep_timeouts"] == 0, r
+        off, on = r["phases"]
+        assert (off["name"], off["controller_on"]) == ("off", False)
+        assert (on["name"], on["controller_on"]) == ("on", True)
+        assert off["duration_s"] == 20.0 and on["duration_s"] == 60.0
+        assert off["ss"] > 1.0, r
+        assert on["ss"] < 0.3, r
+        assert on["time_to_suppress_s"] is not None and on["time_to_suppress_s"] < 50.0
+        assert on["stick_fraction"] < off["stick_fraction"]
+        assert Path(r["mcap"]).exists()
+    out = d / "out"
+    report = (out / "report.md").read_text()
+    assert "## Comparison" in report and "soft_torque" in report and "user_controller" in report
+    assert (out / "comparison.png").stat().st_size > 10_000
+    assert all((out / f"run{i}_{n}.png").exists() for i, n in ((1, "ztorque"), (2, "soft_torque")))
+
+
+def test_lockstep_run_equals_the_ros_free_closed_loop(hysteretic_runs):
+    """Over DDS in lock-step, the ztorque node closes exactly the loop controllers/loop.py closes in
+    Python: no answer lost or late (a one-period slip moves the top drive by 0.05 rad/s)."""
+    from drillsim_ros.controllers import ZTorqueController, ZTorqueSettings, run_scenario
+
+    d, _, card = hysteretic_runs
+    m = load_run(card["runs"][0]["mcap"])
+    r = run_scenario(ZTorqueController(ZTorqueSettings.for_string()), str(d / "short_h014.yaml"))
+    assert m.time_s.size == r.time_s.size + 1 and m.time_s[0] == 0.0      # t = 0 state + every period
+    assert np.max(np.abs(m.bit_speed_rad_s[1:] - r.bit_speed_rad_s)) < 1e-3
+    assert np.max(np.abs(m.top_speed_rad_s[1:] - r.top_speed_rad_s)) < 1e-3
+
+
+def test_analyze_gives_the_numbers_evaluate_gave(hysteretic_runs, tmp_path):
+    _, _, card = hysteretic_runs
+    mcap = card["runs"][1]["mcap"]
+    r = subprocess.run([sys.executable, "-m", "drillsim_ros", "analyze", mcap, "--out", str(tmp_path),
+                        "--json", str(tmp_path / "a.json")], cwd=REPO, env=exe_env(), capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    got = json.loads((tmp_path / "a.json").read_text())
+    assert got["scenario"] == "short_h014"
+    assert got["runs"][0]["phases"] == card["runs"][1]["phases"]
+    assert (tmp_path / "report.md").exists() and list(tmp_path.glob("*.png"))
+
+
+def test_reference_controllers_in_lockstep_reversible(tmp_path):
+    scn = tmp_path / "short_rev.yaml"
+    scn.write_text(SHORT.format(name="short_rev", params="{model: reversible}"))
+    code, card = _evaluate(tmp_path / "out", scn, "python -m drillsim_ros ztorque",
+                           "python -m drillsim_ros soft_torque")
+    _check_schema(card)
+    assert code == 0, card
+    for r in card["runs"]:
+        off, on = r["phases"]
+        assert r["ok"] and off["ss"] > 1.0 and on["ss"] < 0.3, r
+
+
+def _procs_mentioning(text: str) -> list[int]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit() and int(p.name) != os.getpid():
+            try:
+                if text in (p / "cmdline").read_bytes().decode(errors="replace"):
+                    out.append(int(p.name))
+            except OSError:
+                pass
+    return out
+
+
+def test_crashing_controller_is_reported_and_nothing_is_left_running(tmp_path):
+    scn = tmp_path / "short.yaml"
+    scn.write_text(SHORT.format(name="short", params="{model: hysteretic, beta1: 0.14}"))
+    code, card = _evaluate(tmp_path / "out", scn, f"{USER} --crash-after 500 --pidfile {tmp_path}/pids")
+    run = card["runs"][0]
+    assert code == 1 and not run["ok"]
+    assert "controller 1" in run["error"] and "exited with code" in run["error"], run["error"]
+    assert "crashes on purpose" in run["error"]              # its log's error line is quoted
+    assert _procs_mentioning(str(tmp_path)) == []             # sim (record path) and controller gone
+
+
+def test_ctrl_c_stops_everything_and_writes_partial_results(tmp_path):
+    """SIGINT to evaluate mid-run (a stubborn controller that ignores SIGINT): exit 130, JSON says
+    interrupted, and no process of the run is left."""
+    out = tmp_path / "out"
+    ctl = f"{USER} --ignore-sigint --pidfile {tmp_path}/p"
+    p = subprocess.Popen([sys.executable, "-m", "drillsim_ros", "evaluate", "--scenario", "paper_rig",
+                          "--out", str(out), "--controller", ctl], cwd=REPO, env=exe_env(),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_for(lambda: (out / "run1_user_controller.mcap.part").exists()
+                        and (tmp_path / "p").exists(), 120.0)
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        assert p.wait(60) == 130
+    finally:
+        if p.poll() is None:
+            p.kill()
+    card = json.loads((out / "scorecard.json").read_text())
+    assert not card["runs"][0]["ok"] and "interrupted" in card["runs"][0]["error"]
+    assert wait_for(lambda: _procs_mentioning(str(tmp_path)) == [], 5.0), _procs_mentioning(str(tmp_path))
