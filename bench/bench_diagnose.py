@@ -1,4 +1,6 @@
-"""Benchmark: diagnose one hour of 50 Hz data (target < 60 s on this machine).
+"""Benchmark: diagnose one hour of 50 Hz data (target < 60 s on this machine, including the
+dynamics-level calibration: 2 laws x (125 + 27) simulated candidates on a 100 s window, then the
+whole hour simulated once per law).
 
     python bench/bench_diagnose.py [--effect hysteresis] [--duration-s 3600] [--seed 0]
 
@@ -10,6 +12,7 @@ simulation level of the whole hour). Prints the figures and the machine.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -30,9 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     # warm the numba caches (compilation is not part of the figure)
-    diagnose(generate(args.seed, args.effect).record)
+    diagnose(generate(args.seed, args.effect, rate_hz=50.0).record)
     t0 = time.perf_counter()
-    syn = generate(args.seed, args.effect, duration_s=args.duration_s)
+    syn = generate(args.seed, args.effect, duration_s=args.duration_s, rate_hz=50.0)
     t_gen = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         p = write_csv(syn.record, Path(tmp) / "hour.csv")
@@ -56,19 +59,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"generation (not timed target): {t_gen:.1f} s; CSV read + validation: {t_csv:.2f} s")
     print(f"diagnose, fit level only:           {t_fit:.1f} s")
     print(
-        f"diagnose, fit + simulation (1 h x 2 laws): {t_full:.1f} s   (target < 60 s incl. CSV read: "
+        f"diagnose, fit + calibration + simulation (2 laws): {t_full:.1f} s   (target < 60 s incl. CSV read: "
         f"{t_full + t_csv:.1f} s)"
     )
     print(f"found causes {r['causes']} (hidden {syn.causes}); fit-only run found {fit_only.result['causes']}")
     sim = r.get("simulation")
     if sim:
         print(
-            "stick-slip Hz: measured {:.4f}, baseline {}, extended {}".format(
+            "stick-slip Hz: measured {:.4f}, baseline {}, extended {}; "
+            "score baseline {:.3g}, extended {:.3g}".format(
                 sim["measured"]["stick_slip_hz"],
                 sim["baseline"]["stick_slip_hz"],
                 sim["extended"]["stick_slip_hz"],
+                sim["baseline"]["score"],
+                sim["extended"]["score"],
             )
         )
+    print(f"load average at the end: {os.getloadavg()}")
     return 0
 
 

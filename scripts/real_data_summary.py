@@ -1,9 +1,12 @@
-"""Run the diagnosis on the UFRJ lab-rig record and write docs/real-data.md (+ figures).
+"""Run the diagnosis on the UFRJ lab-rig record and write docs/real-data.md (+ docs/real-data/).
 
     python scripts/real_data_summary.py [--data PATH] [--out docs]
 
 The data file is read from ``../shared/data/ufrj-lab-rig-175.csv`` relative to the repository root
-(never copied into the repository; see that directory's README for its origin and terms).
+(never copied into the repository; see that directory's README for its origin and terms). The
+string config does not describe this rig, so the simulation level runs on a lumped rig identified
+from the record itself (``drillsim_ros.diagnosis.rig_id``; its section of the report comes from
+that module), written to ``docs/real-data/identified_rig.yaml``.
 """
 
 from __future__ import annotations
@@ -13,14 +16,20 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "ufrj-lab-rig-175.csv"
 
-from drillsim_ros.diagnosis import diagnose, load_csv  # noqa: E402
+from drillsim_ros.diagnosis import DiagnoseOptions, diagnose, load_csv  # noqa: E402
 from drillsim_ros.diagnosis.report import findings_table, write_report  # noqa: E402
+
+
+def _fmt(v) -> str:
+    return "—" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
+
+
+def _change(g: float) -> str:
+    return f"better by {g:.1f} %" if g >= 0 else f"worse by {-g:.1f} %"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,15 +43,18 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    figdir = args.out / "real-data"
+    figdir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     rec = load_csv(args.data)
-    dg = diagnose(rec)
+    dg = diagnose(rec, DiagnoseOptions(rig_config_out=figdir / "identified_rig.yaml"))
     wall = time.perf_counter() - t0
-    figdir = args.out / "real-data"
     write_report(dg, figdir)
     r = dg.result
+    inp = r["input"]
     w, T = rec.bit_speed_rad_s, rec.bit_torque_nm
     s = rec.surface_speed_rad_s
+    bp = r["baseline"]["params"]
     L = [
         "# Diagnosis of the UFRJ lab-rig record (real data)",
         "",
@@ -53,25 +65,26 @@ def main(argv: list[str] | None = None) -> int:
         "## The record",
         "",
         f"- {rec.n} samples, {rec.duration_s:.1f} s at {rec.rate_hz:.0f} Hz (analysed at "
-        f"{r['input']['analysis_rate_hz']:.0f} Hz after block averaging).",
+        f"{inp['analysis_rate_hz']:.0f} Hz after block averaging).",
         f"- Bit speed {w.min():.2f} … {w.max():.2f} rad/s; torque {T.min():.2f} … {T.max():.2f} N m; "
-        f"surface speed {s.min():.2f} … {s.max():.2f} rad/s (mean {s.mean():.2f}, not constant); "
-        f"WOB {rec.wob_n.min():.0f} … {rec.wob_n.max():.0f} N.",
-        f"- {r['input']['cycles']} stick-slip cycles (stick "
-        "= bit speed below 5 % of the mean surface speed); "
-        f"{r['input']['cycles_used']} evenly spread cycles enter the model selection; "
-        f"{r['input']['fit_samples']} slip samples are fitted.",
-        "- Measurement chain: estimated smoothing window "
-        f"{r['input']['smoothing_window_samples']} samples at the "
-        f"analysis rate; {r['input']['transition_guard_samples']} "
-        "samples left out each side of every stick/slip "
-        "transition.",
+        f"surface (motor) speed {s.min():.2f} … {s.max():.2f} rad/s (mean {s.mean():.2f}, not constant); "
+        f"WOB {rec.wob_n.min():.0f} … {rec.wob_n.max():.0f} N (mean {rec.wob_n.mean():.0f} N).",
+        f"- {inp['cycles']} stick-slip cycles (median period {inp['median_cycle_period_s']:.3g} s; stick = "
+        f"bit "
+        f"speed below 5 % of the mean surface speed); {inp['cycles_used']} evenly spread cycles enter the "
+        f"model selection; {inp['fit_samples']} slip samples are fitted.",
+        f"- Measurement chain: estimated smoothing window {inp['smoothing_window_samples']} samples at the "
+        f"analysis rate; {inp['transition_guard_samples']} samples left out each side of every stick/slip "
+        f"transition. Plausibility limit of a torque-channel lag {inp['lag_limit_s']:.3g} s, of a delay "
+        f"{inp['delay_limit_s']:.3g} s.",
         "",
         "## What the fit level finds",
         "",
-        f"Baseline Eq. 11: held-out RMSE {r['baseline']['heldout_rmse_nm']:.3f} N m "
-        f"(torque range {T.max() - T.min():.2f} N m); parameters "
-        + ", ".join(f"{k} = {v:.4g}" for k, v in r["baseline"]["params"].items())
+        f"Baseline Eq. 11: held-out RMSE {r['baseline']['heldout_rmse_nm']:.3f} N m (torque range "
+        f"{T.max() - T.min():.2f} N m); b0 = {bp.get('b0_nm_at_mean_wob', bp['b0']):.4g} N m at the record's "
+        f"mean WOB, b2 = {bp['b2']:.4g}, b3 = {bp['b3']:.4g} (speed in RPM inside the law)"
+        + (f"; **at a fit bound: {', '.join(r['baseline']['at_bounds'])}**"
+           if r["baseline"]["at_bounds"] else "")
         + ".",
         "",
     ]
@@ -81,27 +94,67 @@ def main(argv: list[str] | None = None) -> int:
     else:
         L.append("No cause is supported: the baseline explains the record.")
     L += ["", "Rejected:", ""] + [f"- **{x['cause']}**: {x['why']}." for x in r["rejected"]]
+    fp = r["final"]["params"]
+    gain = 100 * (1 - r["final"]["heldout_rmse_nm"] / r["baseline"]["heldout_rmse_nm"])
     L += [
         "",
-        f"Final model `{r['final']['law']}`: held-out RMSE {r['final']['heldout_rmse_nm']:.3f} N m.",
+        f"Final model `{r['final']['law']}`: held-out RMSE {r['final']['heldout_rmse_nm']:.3f} N m "
+        f"({_change(gain)} than the baseline); b0 = {fp.get('b0_nm_at_mean_wob', fp['b0']):.4g} N m at the "
+        f"mean "
+        "WOB" + (f"; **at a fit bound: {', '.join(r['final']['at_bounds'])}**"
+                 if r["final"]["at_bounds"] else "")
+        + ".",
         "",
-        "## Simulation level",
-        "",
-        f"Skipped: {r.get('simulation_skipped')}."
-        if r["simulation"] is None
-        else "Ran (unexpected for this rig).",
-        "",
+    ]
+    if r.get("marginal"):
+        L += ["**Marginal decisions** (p within a factor 2 of its threshold: not reproducible in general):",
+              ""]
+        L += [f"- {m}" for m in r["marginal"]] + [""]
+    L += ["### Residual structure no candidate explains", ""]
+    if r.get("unexplained"):
+        for u in r["unexplained"]:
+            L.append(f"- {u['branch']} bit at {u['speed_lo_rad_s']:.3g}–{u['speed_hi_rad_s']:.3g} rad/s: "
+                     f"measured torque "
+                     f"{abs(u['mean_residual_nm']):.3g} N m "
+                     f"{'above' if u['mean_residual_nm'] > 0 else 'below'} the "
+                     f"final model (± {u['se_nm']:.2g} N m over cycles): unexplained.")
+    else:
+        L.append("- none beyond 3 standard errors and 2 % of the torque range.")
+    L += ["", "## Simulation level", ""]
+    sim = r.get("simulation")
+    if sim:
+        rig = sim["rig"]
+        L += [f"Rig: **{rig['source']}**" + (f" (`{Path(rig['config']).name}` next to this report)"
+                                             if rig.get("config") else "") + ". " + rig.get("why", ""), ""]
+        L += ["| metric | measured | baseline | extended |", "|---|---|---|---|"]
+        for k in sim["metrics"]:
+            L.append(f"| {k} | {_fmt(sim['measured'].get(k))} | {_fmt(sim['baseline'].get(k))} | "
+                     f"{_fmt(sim['extended'].get(k))} |")
+        L.append(f"| **score** | | {_fmt(sim['baseline']['score'])} | {_fmt(sim['extended']['score'])} |")
+        sr = sim.get("score_reduction_pct")
+        L += ["", f"Calibration: {sim['calibration']}. Factors: baseline {sim['baseline']['calibration']}, "
+              f"extended {sim['extended']['calibration']}."]
+        if sr is not None:
+            L.append(f"The extended model simulates the record {_change(sr)} than the baseline (score).")
+        L += ["", f"Score: {sim['score_definition']}", ""]
+    else:
+        L += [f"Skipped: {r.get('simulation_skipped')}.", ""]
+    L += [
         "## Reading",
         "",
-        "- The rig's torques are three to four orders of magnitude below the paper's field string, and its "
-        "surface speed varies; the paper's string does not describe it, and the tool says so instead of "
-        "simulating it.",
-        "- The fit level runs unchanged on 1 kHz lab data: "
-        "the cycles, the transition guard, the held-out test "
+        "- The rig's torques are three to four orders of magnitude below the paper's field string and its "
+        "motor speed varies: the paper's string does not describe it. The simulation level therefore runs "
+        "on a "
+        "lumped rig identified from this record (or says with the evidence why none fits).",
+        "- The fit level runs unchanged on 1 kHz lab data: the cycles, the transition guard, the held-out "
+        "test "
         "and the causes are the same machinery as for 50 Hz field data.",
         "- Read causes on this record as statements about the measured torque-speed relation of this rig "
-        "(e.g. a torque channel that lags the encoder speed by a few milliseconds is a measurement finding, "
+        "(e.g. a torque channel that trails the encoder speed by a few milliseconds is a measurement "
+        "finding, "
         "not bit/rock physics).",
+        "- Decisions are deterministic (fixed folds, no random starts, no thread-dependent reductions in the "
+        "decision path); a p-value within a factor 2 of its threshold is flagged as marginal above.",
         "",
         "Figures and the full report: [real-data/report.md](real-data/report.md).",
         "",
@@ -110,9 +163,12 @@ def main(argv: list[str] | None = None) -> int:
         "![residuals](real-data/residuals.png)",
         "",
     ]
+    if (figdir / "bit_speed_sim_vs_measured.png").exists() and sim:
+        L += ["![simulated vs measured bit speed](real-data/bit_speed_sim_vs_measured.png)", ""]
+    if (figdir / "rig_validation.png").exists():
+        L += ["![identified rig validation](real-data/rig_validation.png)", ""]
     (args.out / "real-data.md").write_text("\n".join(L))
     print(f"wrote {args.out / 'real-data.md'} and {figdir} in {wall:.1f} s; causes {r['causes']}")
-    _ = np
     return 0
 
 

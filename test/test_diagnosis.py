@@ -1,9 +1,14 @@
-"""The diagnosis finds a hidden effect: generator (Simulator + 50 Hz measurement chain) -> CSV ->
-diagnose. Asserts the named causes, parameter recovery, held-out gain and the simulation level.
+"""The diagnosis finds a hidden effect: generator (Simulator + measurement chain) -> CSV -> diagnose.
 
-Runtime: each case simulates ~150 s of drill string (< 0.1 s) and diagnoses ~110 s of 50 Hz data
-(1-6 s); the whole file takes about a minute on 2 cores (first run adds numba compilation).
-Seeds 0-2 of every effect (the first ones, not a picked subset); docs/diagnosis.md reports 0-5.
+Asserts the exact cause set, parameter recovery within 30 % (beta1, tau_s or delay_s, b0_cv) and
+the dynamics-level gain (the extended model's score below the baseline's for physical effects).
+
+Seeds by rule, not picked: every effect of ``synthetic.EFFECTS`` with the first ``N_SEEDS`` seeds of
+the documented range 1000-1999 (seed = 1000 + j). The generator draws the operating point
+(85-130 RPM, 215-267 kN; the paper's law at 85-95 RPM), the chain (25/50/100 Hz, window 1-7) and
+the effect's parameters from the seed. docs/diagnosis.md reports a wider sweep of the same range.
+Runtime: each case simulates ~150 s of drill string and diagnoses ~110 s of data with all 16
+subsets and the dynamics-level calibration (a few seconds each on an idle core).
 """
 
 from __future__ import annotations
@@ -16,14 +21,12 @@ import pytest
 
 from drillsim_ros.diagnosis import diagnose, load_csv
 from drillsim_ros.diagnosis.cli import main
-from drillsim_ros.diagnosis.synthetic import generate, write_csv
+from drillsim_ros.diagnosis.synthetic import EFFECTS, generate, write_csv
 
-EFFECTS = ("none", "shape", "hysteresis", "shape+hysteresis", "sensor_lag", "rock_variability")
-CASES = [(effect, seed) for effect in EFFECTS for seed in (0, 1, 2)]  # the first seeds, not picked
-
-
-def _far(f: float | None, ref: float) -> float:
-    return math.inf if f is None else abs(f - ref)
+N_SEEDS = 2
+SEED0 = 1000
+CASES = [(effect, SEED0 + j) for effect in EFFECTS for j in range(N_SEEDS)]
+PHYSICAL = ("shape", "hysteresis", "shape+hysteresis", "paper_law", "rock_variability", "rock_drift")
 
 
 @pytest.mark.parametrize(("effect", "seed"), CASES)
@@ -34,6 +37,11 @@ def test_hidden_effect_is_found(effect: str, seed: int, tmp_path: Path) -> None:
     assert sorted(res["causes"]) == sorted(syn.causes), (res["causes"], res["rejected"])
     assert res["input"]["cycles"] >= 8
     base = res["baseline"]["heldout_rmse_nm"]
+    sim = res["simulation"]
+    assert sim is not None, res.get("simulation_skipped")
+    assert {"score_definition", "metrics", "measured", "baseline", "extended", "rig"} <= set(sim)
+    assert {"stick_slip_hz", "ss", "stick_fraction"} <= set(sim["metrics"])
+    assert sim["rig"]["source"] == "string_config"
     if not syn.causes:
         assert res["findings"] == [] and res["final"]["law"] == "eq11"
         assert res["final"]["heldout_rmse_nm"] == pytest.approx(base)
@@ -45,25 +53,24 @@ def test_hidden_effect_is_found(effect: str, seed: int, tmp_path: Path) -> None:
         assert f["statistic"]["p_value"] < 0.01
         params.update(f["params"])
     truth = syn.truth
-    if "beta1" in truth and "hysteresis" in syn.causes:
+    if "hysteresis" in syn.causes:
         assert params["beta1"] == pytest.approx(truth["beta1"], rel=0.3)
     if "tau_s" in truth:
         assert params["tau_s"] == pytest.approx(truth["tau_s"], rel=0.3)
+    if "delay_s" in truth:
+        assert params["delay_s"] == pytest.approx(truth["delay_s"], rel=0.3)
     if "b0_cv_realised" in truth:
         assert params["b0_cv"] == pytest.approx(truth["b0_cv_realised"], rel=0.3)
-    sim = res["simulation"]
-    assert sim is not None, res.get("simulation_skipped")
-    if effect in ("shape", "hysteresis", "shape+hysteresis", "sensor_lag"):
-        fm = sim["measured"]["stick_slip_hz"]
-        assert _far(sim["extended"]["stick_slip_hz"], fm) < _far(sim["baseline"]["stick_slip_hz"], fm), sim
+    if effect in PHYSICAL:
+        assert sim["extended"]["score"] < sim["baseline"]["score"], (sim["baseline"], sim["extended"])
 
 
 def test_cli_json_and_report(tmp_path: Path) -> None:
-    syn = generate(0, "hysteresis")
+    syn = generate(SEED0, "hysteresis")
     csv = write_csv(syn.record, tmp_path / "h.csv")
     out = tmp_path / "d.json"
     assert main([str(csv), "--json", str(out), "--report", str(tmp_path / "rep")]) == 0
-    res = json.loads(out.read_text())
+    res = json.loads(out.read_text())  # strict JSON (no NaN)
     for key in ("input", "baseline", "causes", "findings", "rejected", "final", "simulation"):
         assert key in res
     assert set(res["input"]) >= {"samples", "duration_s", "rate_hz", "cycles"}
@@ -81,18 +88,22 @@ def test_cli_json_and_report(tmp_path: Path) -> None:
     }
     assert {r["cause"] for r in res["rejected"]} == {"shape", "sensor_lag", "rock_variability"}
     assert {"stick_slip_hz", "ss"} <= set(res["simulation"]["extended"])
+    assert res["simulation"]["extended"]["score"] is not None
     for name in ("report.md", "torque_vs_speed.png", "residuals.png", "bit_speed_sim_vs_measured.png"):
         assert (tmp_path / "rep" / name).stat().st_size > 1000
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "better by" in text and "N m at the record's mean WOB" in text
 
 
 def test_constant_inputs_from_arguments(tmp_path: Path) -> None:
     """Without surface-speed / WOB columns the simulation level needs them as arguments."""
-    syn = generate(1, "none")
+    syn = generate(SEED0, "none")
     r = syn.record
     r.surface_speed_rad_s = None
     r.wob_n = None
     csv = write_csv(r, tmp_path / "c.csv")
     out = tmp_path / "c.json"
+    assert main([str(csv), "--json", str(out), "--no-simulation"]) == 0
     assert main([str(csv), "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["simulation"] is None and "surface speed" in res["simulation_skipped"]

@@ -98,11 +98,24 @@ def first_order_lag(u: np.ndarray, tau_s: float, dt_s: float, y0: float | None =
 def delay(x: np.ndarray, delay_s: float, dt_s: float) -> np.ndarray:
     """x(t - delay_s) by linear interpolation on the uniform grid (held at the start), shape (n,)."""
     x = np.asarray(x, float)
-    if delay_s == 0.0:
+    if delay_s == 0.0 or x.size == 0:
         return x.copy()
     s = delay_s / dt_s
-    i = np.arange(x.size) - s
-    return np.interp(i, np.arange(x.size), x)
+    k = int(np.floor(s))
+    f = s - k
+    n = x.size
+    # y[i] = (1 - f) x[i - k] + f x[i - k - 1], indices clipped to [0, n - 1]
+    def shifted(j: int) -> np.ndarray:
+        if j >= 0:
+            j = min(j, n)
+            return np.concatenate((np.full(j, x[0]), x[: n - j]))
+        j = min(-j, n)
+        return np.concatenate((x[j:], np.full(j, x[-1])))
+
+    y = shifted(k)
+    if f > 0.0:
+        y = (1.0 - f) * y + f * shifted(k + 1)
+    return y
 
 
 @dataclass(frozen=True)

@@ -74,8 +74,8 @@ BOUNDS = {
     "log_beta2": (np.log(0.05), np.log(1e3)),
 }
 # a fit on one of these bounds is not preferred (the parameter is then not a finding but a limit)
-PLAUSIBILITY_BOUNDS = {"b4": "both", "log_b5_minus_b4": "both", "beta1": "hi", "log_tau_s": "hi",
-                       "delay_s": "hi"}
+# (the Eq. 12 exponent and b2/b3 boxes are numerical: a fit on them is flagged in the report, not excluded)
+PLAUSIBILITY_BOUNDS = {"beta1": "hi", "log_tau_s": "hi", "delay_s": "hi"}
 
 
 @dataclass(frozen=True)

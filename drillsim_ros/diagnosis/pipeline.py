@@ -54,6 +54,7 @@ class Diagnosis:
     sim_traces: object | None = None
     notes: list[str] = field(default_factory=list)
     b0_t: dict | None = None  # b0(t) of the final model when rock variability is found
+    rig: object | None = None  # rig_id.IdentifiedRig when the rig was identified from the record
 
 
 def _f(x: float | None) -> float | None:
@@ -303,6 +304,7 @@ def diagnose(rec: Record, opts: DiagnoseOptions | None = None) -> Diagnosis:
     if not result["causes"]:
         result["summary"] = "the baseline (Eq. 11) explains this record: no candidate cause is supported"
     traces = None
+    holder: dict = {}
     if not opts.simulate:
         result["simulation_skipped"] = "simulation disabled (--no-simulation)"
     elif omega_in is None or wob_in is None:
@@ -318,17 +320,17 @@ def diagnose(rec: Record, opts: DiagnoseOptions | None = None) -> Diagnosis:
     else:
         try:
             result["simulation"], traces = _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in,
-                                                             b0_t)
+                                                             b0_t, holder)
         except _Skip as exc:
             result["simulation_skipped"] = str(exc)
-    return Diagnosis(result, rec, seg, d, sel, traces, notes, b0_t)
+    return Diagnosis(result, rec, seg, d, sel, traces, notes, b0_t, holder.get("rig"))
 
 
 class _Skip(Exception):  # noqa: N818
     pass
 
 
-def _rig(rec_in: Record, seg: Segmentation, opts: DiagnoseOptions, why: str):
+def _rig(rec_in: Record, seg: Segmentation, opts: DiagnoseOptions, why: str, holder: dict):
     """Identify a lumped rig from the record (rig_id.py); returns (rom, top_drive, rig dict)."""
     try:
         from . import rig_id
@@ -343,12 +345,14 @@ def _rig(rec_in: Record, seg: Segmentation, opts: DiagnoseOptions, why: str):
     except Exception as exc:
         raise _Skip(f"{why}; rig identification failed: {type(exc).__name__}: {exc}") from None
     if not getattr(ident, "ok", False):
+        holder["rig"] = ident
         raise _Skip(f"{why}; no lumped rig model explains the record: {getattr(ident, 'reason', '')}")
+    holder["rig"] = ident
     path = None
     if opts.rig_config_out:
         path = str(opts.rig_config_out)
         try:
-            ident.to_yaml(path)
+            ident.to_yaml(path, source=rec_in.source)
         except OSError as exc:
             path = None
             raise _Skip(f"cannot write the identified rig config: {exc}") from None
@@ -356,10 +360,10 @@ def _rig(rec_in: Record, seg: Segmentation, opts: DiagnoseOptions, why: str):
     rig = {"source": "identified", "params": dict(ident.params), "fit": dict(getattr(ident, "fit", {}) or {}),
            "n_dof": int(getattr(ident, "n_dof", 0)), "config": path,
            "why": why + "; a lumped torsional rig was identified from the record"}
-    return rom, ident.config.top_drive if hasattr(ident.config, "top_drive") else None, rig
+    return rom, rig
 
 
-def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t):
+def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t, holder):
     from .simulate import (
         METRICS,
         SCORE_DEFINITION,
@@ -373,7 +377,10 @@ def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t):
         cfg = load_string_config(opts.string_config)
     except ConfigError as exc:
         raise DiagnosisInputError(f"string config: {exc}") from None
+    from drillsim_ros.model.config import TopDriveConfig
+
     top_drive = None
+    chunk_s = None
     try:
         app = applicability(rec, seg, cfg)
         rom = build_rom(cfg)
@@ -384,7 +391,10 @@ def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t):
                           "string_check": app},
                "config": str(opts.string_config) if opts.string_config else None}
     except SimulationSkipped as exc:
-        rom, top_drive, rig = _rig(rec_in, seg, opts, str(exc))
+        rom, rig = _rig(rec_in, seg, opts, str(exc), holder)
+        # the rig's drive is not a stiff speed source: its measured speed is the input, sample by sample
+        top_drive = TopDriveConfig(time_constant_s=0.0, max_acceleration_rad_s2=1e7)
+        chunk_s = rec.dt_s
     base, fin = sel.baseline.fit, sel.final.fit
     chain_base = MeasurementChain(window=seg.window)
     chain_fin = MeasurementChain(delay_s=fin.params.get("delay_s", 0.0), tau_s=fin.params.get("tau_s", 0.0),
@@ -398,7 +408,8 @@ def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t):
         "baseline": (law_of(base.spec, base.params, base.b0), chain_base, None),
         "extended": (law_of(fin.spec, fin.params, fin.b0), chain_fin, rock),
     }
-    meas, runs, traces = calibrate_and_score(rec, seg, rom, models, omega_in, wob_in, top_drive)
+    meas, runs, traces = calibrate_and_score(rec, seg, rom, models, omega_in, wob_in, top_drive,
+                                             chunk_s=chunk_s)
 
     def block(name: str) -> dict:
         r = runs[name]
@@ -428,9 +439,9 @@ def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t):
         "score_reduction": (sb - se) if math.isfinite(sb) and math.isfinite(se) else None,
         "score_reduction_pct": (100.0 * (sb - se) / sb) if math.isfinite(sb) and sb > 0 and math.isfinite(se)
         else None,
-        "calibration": ("b0 and b2 scaled by factors on a grid (7 x 7, then 3 x 3 finer) minimising the "
-                        "score on the first 200 s; metrics and score then on the whole record; the baseline "
-                        "the same way"),
+        "calibration": ("factors on b0, the fraction-term amplitude (b2) and its speed stretch on a "
+                        "5 x 5 x 5 grid, then 3 x 3 x 3 finer, minimising the score on the first 100 s; "
+                        "metrics and score then on the whole record; the baseline the same way"),
         "note": note,
     }
     return sim, traces

@@ -1,21 +1,28 @@
-"""``--report DIR``: report.md plus PNG figures of a diagnosis.
+"""Stage 6 of the diagnosis, report (``--report DIR``): report.md plus PNG figures.
 
-Figures: torque vs speed with the data split by acceleration sign and the baseline/extended
-predictions over it; residuals vs speed, vs acceleration and vs cycle (baseline and final);
-simulated vs measured bit speed (when the simulation level ran).
+Written for a drilling engineer: the data as binned medians with their spread per acceleration
+branch and the models as lines; b0 in the record's own WOB scale; changes in words ("worse by
+7.0 %"); parameters at fit bounds flagged; residual structure that no candidate explains named.
+
+Figures: ``torque_vs_speed.png`` (binned data per branch, baseline and extended laws as lines),
+``residuals.png`` (binned residuals vs speed per branch, and per cycle), ``b0_over_time.png``
+(when rock variability is found), ``bit_speed_sim_vs_measured.png`` (when the simulation level ran).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
 import numpy as np
 
-from .fitting import predict
+from drillsim_ros.model.laws import WOB_REF_N
+
+from .fitting import law_of, predict
 from .pipeline import Diagnosis
 
-__all__ = ["write_report"]
+__all__ = ["findings_table", "write_report"]
 
 
 def _plt():
@@ -27,8 +34,30 @@ def _plt():
     return plt
 
 
-def _thin(n: int, cap: int = 20000) -> np.ndarray:
-    return np.arange(0, n, max(1, n // cap))
+def _binned(x: np.ndarray, y: np.ndarray, edges: np.ndarray, min_n: int = 10):
+    """(centres, median, q25, q75) of y in the x bins with at least min_n samples."""
+    c, med, lo, hi = [], [], [], []
+    for a, b in itertools.pairwise(edges):
+        m = (x >= a) & (x < b)
+        if m.sum() >= min_n:
+            q = np.quantile(y[m], [0.25, 0.5, 0.75])
+            c.append(0.5 * (a + b))
+            lo.append(q[0])
+            med.append(q[1])
+            hi.append(q[2])
+    return np.asarray(c), np.asarray(med), np.asarray(lo), np.asarray(hi)
+
+
+def _change(gain_pct: float) -> str:
+    return f"better by {gain_pct:.1f} %" if gain_pct >= 0 else f"worse by {-gain_pct:.1f} %"
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
 
 
 def write_report(dg: Diagnosis, out: Path) -> list[Path]:
@@ -36,27 +65,40 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
     plt = _plt()
     out.mkdir(parents=True, exist_ok=True)
     d, sel, res = dg.data, dg.selection, dg.result
-    base_p = predict(sel.baseline.fit, d)
-    fin_p = predict(sel.final.fit, d)
+    base_f, fin_f = sel.baseline.fit, sel.final.fit
+    base_p = predict(base_f, d)
+    fin_p = predict(fin_f, d)
     m = d.fit
     files: list[Path] = []
+    wob_mean = float(np.mean(d.wob))
+    edges = np.quantile(d.w[m], np.linspace(0, 1, 21))
+    branches = (("accelerating", d.a > 0, "tab:blue"), ("decelerating", d.a < 0, "tab:green"))
 
-    # 1. torque vs speed, split by acceleration sign, with both models' predictions
-    fig, ax = plt.subplots(figsize=(8, 5.5))
-    idx = np.nonzero(m)[0]
-    idx = idx[_thin(idx.size)]
-    up, dn = idx[d.a[idx] > 0], idx[d.a[idx] < 0]
-    ax.plot(d.w[up], d.T[up], ".", ms=2, color="tab:blue", alpha=0.35, label="measured, accelerating")
-    ax.plot(d.w[dn], d.T[dn], ".", ms=2, color="tab:green", alpha=0.35, label="measured, decelerating")
-    ax.plot(d.w[idx], base_p[idx], ".", ms=1.5, color="tab:red", alpha=0.6, label="baseline Eq. 11 (fitted)")
-    if sel.final.spec.causes:
-        ax.plot(
-            d.w[idx], fin_p[idx], ".", ms=1.5, color="k", alpha=0.6, label=f"extended: {res['final']['law']}"
-        )
+    # 1. torque vs speed: binned data per branch (median, IQR) and the laws as lines
+    fig, ax = plt.subplots(figsize=(8.5, 5.5))
+    for lab, sm, col in branches:
+        c, med, lo, hi = _binned(d.w[m & sm], d.T[m & sm], edges)
+        ax.fill_between(c, lo, hi, color=col, alpha=0.18, lw=0)
+        ax.plot(c, med, "o", ms=3.5, color=col, label=f"measured, {lab} (median, IQR band)")
+    wg = np.linspace(max(float(edges[0]), 1e-3), float(edges[-1]), 200)
+    bl = law_of(base_f.spec, base_f.params, base_f.b0)
+    ax.plot(wg, bl.torque(wg, 0.0, wob_mean), "-", color="tab:red", lw=1.8, label="baseline Eq. 11 (fitted)")
+    if fin_f.spec.causes:
+        fl = law_of(fin_f.spec, fin_f.params, fin_f.b0)
+        name = res["final"]["law"]
+        if "hysteresis" in fin_f.spec.causes:
+            for lab, sm, _col in branches:
+                acc = float(np.median(d.a[m & sm]))
+                ax.plot(wg, fl.torque(wg, acc, wob_mean), "-" if acc > 0 else "--", color="k", lw=1.6,
+                        label=f"extended {name}, {lab} (a = {acc:.2g} rad/s²)")
+        else:
+            ax.plot(wg, fl.torque(wg, 0.0, wob_mean), "-", color="k", lw=1.6,
+                    label=f"extended {name} (law; the torque-channel lag/delay acts on the measurement)"
+                    if "sensor_lag" in fin_f.spec.causes else f"extended {name}")
     ax.set_xlabel("bit speed [rad/s]")
     ax.set_ylabel("bit torque [N m]")
-    ax.set_title("Torque vs bit speed on the fitted slip samples (transitions excluded)")
-    ax.legend(markerscale=6, fontsize=8)
+    ax.set_title(f"Torque vs bit speed on the fitted slip samples (mean WOB {wob_mean:.4g} N)")
+    ax.legend(fontsize=7.5)
     ax.grid(alpha=0.3)
     p = out / "torque_vs_speed.png"
     fig.tight_layout()
@@ -64,49 +106,64 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
     plt.close(fig)
     files.append(p)
 
-    # 2. residuals vs speed, acceleration, cycle
-    fig, axs = plt.subplots(1, 3, figsize=(14, 4.2), sharey=True)
-    rb, rf = d.T - base_p, d.T - fin_p
-    for lab, r, col in (("baseline", rb, "tab:red"), ("final", rf, "k")):
-        axs[0].plot(d.w[idx], r[idx], ".", ms=1.5, alpha=0.4, color=col, label=lab)
-        axs[1].plot(d.a[idx], r[idx], ".", ms=1.5, alpha=0.4, color=col, label=lab)
-        c_rms = np.sqrt(
-            np.bincount(d.cycle[m], r[m] ** 2, minlength=d.n_cycles)
-            / np.maximum(np.bincount(d.cycle[m], minlength=d.n_cycles), 1)
-        )
-        axs[2].plot(np.arange(d.n_cycles), c_rms, "o-", ms=3, color=col, label=f"{lab} (cycle RMS)")
+    # 2. residuals: binned vs speed per branch; per-cycle mean
+    fig, axs = plt.subplots(1, 2, figsize=(13, 4.2))
+    for lab, r, ls in (("baseline", d.T - base_p, "--"), ("final", d.T - fin_p, "-")):
+        for blab, sm, col in branches:
+            c, med, lo, hi = _binned(d.w[m & sm], r[m & sm], edges)
+            axs[0].plot(c, med, ls, color=col, lw=1.4, label=f"{lab}, {blab} (median)")
+            if lab == "final":
+                axs[0].fill_between(c, lo, hi, color=col, alpha=0.15, lw=0)
         cm = np.bincount(d.cycle[m], r[m], minlength=d.n_cycles) / np.maximum(
-            np.bincount(d.cycle[m], minlength=d.n_cycles), 1
-        )
-        axs[2].plot(np.arange(d.n_cycles), cm, "x--", ms=3, color=col, alpha=0.6, label=f"{lab} (cycle mean)")
-    axs[0].set_xlabel("bit speed [rad/s]")
-    axs[1].set_xlabel("bit acceleration [rad/s^2]")
-    axs[2].set_xlabel("cycle")
-    axs[0].set_ylabel("residual torque [N m]")
+            np.bincount(d.cycle[m], minlength=d.n_cycles), 1)
+        axs[1].plot(np.arange(d.n_cycles), cm, "o" + ls, ms=3, label=f"{lab} (cycle mean)")
     for a in axs:
         a.grid(alpha=0.3)
         a.axhline(0, color="0.5", lw=0.8)
-    axs[2].legend(fontsize=7)
-    axs[0].legend(markerscale=6, fontsize=8)
-    fig.suptitle("Residuals (measured - predicted) of the baseline and the final model")
+        a.legend(fontsize=7)
+    axs[0].set_xlabel("bit speed [rad/s]")
+    axs[0].set_ylabel("residual torque (measured - model) [N m]")
+    axs[1].set_xlabel("cycle (used for selection)")
+    fig.suptitle("Residuals of the baseline and the final model (band: IQR of the final model)")
     fig.tight_layout()
     p = out / "residuals.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
     files.append(p)
 
-    # 3. simulated vs measured bit speed
+    # 3. b0(t)
+    if dg.b0_t is not None:
+        b = dg.b0_t
+        fig, ax = plt.subplots(figsize=(10, 3.6))
+        scale = wob_mean / WOB_REF_N if d.wob_known else 1.0
+        ax.plot(b["time_s"], b["b0"] * scale, ".-", ms=4, lw=0.8, color="tab:brown")
+        ax.axhline(b["b0_mean"] * scale, color="0.4", lw=0.8)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("b0 [N m]" + (f" at {wob_mean:.4g} N WOB" if d.wob_known else " (record scale)"))
+        ax.set_title(f"Rock strength b0(t) per slip segment (cv {b['b0_cv']:.3g} after removing estimation "
+                     f"noise)")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        p = out / "b0_over_time.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        files.append(p)
+
+    # 4. simulated vs measured bit speed
     if dg.sim_traces is not None and res.get("simulation"):
         tr = dg.sim_traces
         fig, ax = plt.subplots(figsize=(10, 4))
-        span = min(tr.time_s[-1], 60.0)
+        period = d.period_s
+        span = min(float(tr.time_s[-1]), max(6 * period, 5.0))
         k = tr.time_s <= span
         for name, col in (("measured", "0.3"), ("baseline", "tab:red"), ("extended", "k")):
             if name in tr.bit_speed_rad_s:
-                ax.plot(tr.time_s[k], tr.bit_speed_rad_s[name][k], color=col, lw=1.0, label=name)
-        ax.set_xlabel("time [s] (simulation started from rest 30 s earlier)")
+                sc = res["simulation"].get(name, {}).get("score")
+                lab = name if sc is None else f"{name} (score {sc:.3g})"
+                ax.plot(tr.time_s[k], tr.bit_speed_rad_s[name][k], color=col, lw=1.0, label=lab)
+        ax.set_xlabel("time [s]")
         ax.set_ylabel("bit speed [rad/s]")
-        ax.set_title("Simulated (measured surface speed and WOB) vs measured bit speed")
+        ax.set_title("Simulated (measured surface speed and WOB, calibrated laws) vs measured bit speed")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         fig.tight_layout()
@@ -114,18 +171,31 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
         fig.savefig(p, dpi=110)
         plt.close(fig)
         files.append(p)
+    rig_fig = None
+    if dg.rig is not None:
+        try:
+            from . import rig_id
 
-    # report.md
+            rig_fig = rig_id.plot_rig_validation(dg.rig, out / "rig_validation.png")
+        except Exception:
+            rig_fig = None
+        if rig_fig:
+            files.append(Path(rig_fig))
+
+    inp = res["input"]
     L = [
         "# Diagnosis report",
         "",
-        f"Input: `{res['input']['source']}` — {res['input']['samples']} samples, "
-        f"{res['input']['duration_s']:.1f} s at {res['input']['rate_hz']:.4g} Hz, {res['input']['cycles']} "
-        f"stick-slip cycles ({res['input']['cycles_used']} used), "
-        f"{res['input']['fit_samples']} slip samples fitted.",
-        f"Measurement chain: estimated centred smoothing window {res['input']['smoothing_window_samples']} "
-        f"samples; {res['input']['transition_guard_samples']} samples excluded each side of every stick/slip "
-        "transition; the model prediction is smoothed like the data.",
+        f"Input: `{inp['source']}` — {inp['samples']} samples, {inp['duration_s']:.1f} s at "
+        f"{inp['rate_hz']:.4g} Hz, {inp['cycles']} stick-slip cycles ({inp['cycles_used']} used for the "
+        f"selection; median period {inp['median_cycle_period_s']:.3g} s), {inp['fit_samples']} slip samples "
+        "fitted.",
+        f"Measurement chain: estimated centred smoothing window {inp['smoothing_window_samples']} samples "
+        f"at {inp['analysis_rate_hz']:.4g} Hz; {inp['transition_guard_samples']} samples excluded each side "
+        f"of "
+        "every stick/slip transition; every prediction passes the same chain.",
+        f"WOB: {inp['wob']}" + (f", mean {inp['mean_wob_n']:.4g} N" if inp.get("mean_wob_n") else "")
+        + f"; surface speed: {inp['surface_speed']}.",
         "",
         "## Criterion",
         "",
@@ -133,10 +203,9 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
         "",
         "## Baseline (Eq. 11)",
         "",
-        f"Held-out RMSE {res['baseline']['heldout_rmse_nm']:.4g} "
-        f"N m (in-sample {res['baseline']['rmse_nm']:.4g}). "
-        "Parameters (speed in RPM inside the law, b0 in N m at 245 kN): "
-        + ", ".join(f"{k} = {v:.4g}" for k, v in res["baseline"]["params"].items()),
+        f"Held-out RMSE {res['baseline']['heldout_rmse_nm']:.4g} N m (in-sample "
+        f"{res['baseline']['rmse_nm']:.4g}).",
+        _params_line(res["baseline"]),
         "",
         "## Causes",
         "",
@@ -148,48 +217,76 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
             L.append(f"- **{f['cause']}**: {f['evidence']}.")
     else:
         L.append("No candidate cause is supported: **the baseline explains this record**.")
-    L += ["", "Rejected:", ""] + [f"- **{r['cause']}**: {r['why']}" for r in res["rejected"]]
+    L += ["", "Rejected:", ""] + [f"- **{r['cause']}**: {r['why']}." for r in res["rejected"]]
+    if res.get("marginal"):
+        L += ["", "**Marginal decisions** (p within a factor 2 of the threshold; another machine or record "
+              "could decide otherwise):", ""] + [f"- {x}" for x in res["marginal"]]
     L += [
         "",
         "## Final model",
         "",
-        f"`{res['final']['law']}`, held-out RMSE {res['final']['heldout_rmse_nm']:.4g} N m: "
-        + ", ".join(f"{k} = {v:.4g}" for k, v in res["final"]["params"].items() if v is not None),
+        f"`{res['final']['law']}`, held-out RMSE {res['final']['heldout_rmse_nm']:.4g} N m "
+        f"({_change(100 * (1 - res['final']['heldout_rmse_nm'] / res['baseline']['heldout_rmse_nm']))} "
+        "than the baseline).",
+        _params_line(res["final"]),
         "",
-        "## Simulation level",
+        "## What no candidate explains",
         "",
     ]
+    if res.get("unexplained"):
+        for u in res["unexplained"]:
+            L.append(f"- {u['branch']} bit, {u['speed_lo_rad_s']:.3g}–{u['speed_hi_rad_s']:.3g} rad/s: the "
+                     f"measured "
+                     f"torque is {abs(u['mean_residual_nm']):.3g} N m "
+                     f"{'above' if u['mean_residual_nm'] > 0 else 'below'} "
+                     f"the final model (± {u['se_nm']:.2g} N m standard error over cycles): **unexplained**.")
+    else:
+        L.append("No speed bin of either acceleration branch has a mean residual beyond 3 standard errors "
+                 "and "
+                 "2 % of the torque range.")
+    L += ["", "## Simulation level", ""]
     sim = res.get("simulation")
     if sim:
-        L += [
-            "| | stick-slip [Hz] | SS | bit speed mean / std / max [rad/s] | stick fraction |",
-            "|---|---|---|---|---|",
-        ]
-        for k in ("measured", "baseline", "extended"):
-            s = sim[k]
-            f = s.get("stick_slip_hz")
-            L.append(
-                f"| {k} | {(f'{f:.4f}') if f else 'none'} | {s.get('ss', float('nan')):.3f} | "
-                f"{s.get('bit_speed_mean_rad_s', float('nan')):.3g} "
-                f"/ {s.get('bit_speed_std_rad_s', float('nan')):.3g}"
-                f" / {s.get('bit_speed_max_rad_s', float('nan')):.3g} "
-                f"| {s.get('stick_fraction', float('nan')):.3f} |"
-            )
+        rig = sim.get("rig", {})
+        L.append(f"Rig: {rig.get('source')}" + (f" (`{rig['config']}`)" if rig.get("config") else "") + ". "
+                 + ", ".join(f"{k} = {_fmt(v)}" for k, v in (rig.get("params") or {}).items()
+                             if not isinstance(v, dict)) + ".")
+        L += ["", sim["calibration"] + ".", "", "| metric | measured | baseline | extended |",
+              "|---|---|---|---|"]
+        for k in sim["metrics"]:
+            L.append(f"| {k} | {_fmt(sim['measured'].get(k))} | {_fmt(sim['baseline'].get(k))} | "
+                     f"{_fmt(sim['extended'].get(k))} |")
+        L.append(f"| **score** (lower = closer) | | {_fmt(sim['baseline']['score'])} | "
+                 f"{_fmt(sim['extended']['score'])} |")
+        sr = sim.get("score_reduction_pct")
+        L += ["", "Calibration factors (b0, b2): baseline "
+              f"{sim['baseline']['calibration']}, extended {sim['extended']['calibration']}.", ""]
+        if sr is not None:
+            L.append(f"The extended model simulates the record {_change(sr)} than the baseline (score).")
+        L += ["", f"Score: {sim['score_definition']}"]
         if sim.get("note"):
             L += ["", sim["note"] + "."]
     else:
         L.append(f"Skipped: {res.get('simulation_skipped')}.")
-    L += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in files]
+    if dg.rig is not None:
+        try:
+            from . import rig_id
+
+            sec = rig_id.rig_report_section(dg.rig, rig_fig.name if rig_fig else None)
+            L += ["", "## Identified rig", "", sec]
+        except Exception as exc:
+            L += ["", f"(rig section unavailable: {exc})"]
+    L += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in files if p.suffix == ".png"]
     if res.get("notes"):
         L += ["", "## Notes", ""] + [f"- {n}" for n in res["notes"]]
+    from .cli import clean_json
+
     L += [
         "",
         "<details><summary>JSON</summary>",
         "",
         "```json",
-        json.dumps(
-            {k: v for k, v in res.items() if k != "selection_rounds"}, indent=1, default=lambda o: None
-        ),
+        json.dumps(clean_json({k: v for k, v in res.items() if k != "subsets"}), indent=1),
         "```",
         "</details>",
         "",
@@ -200,13 +297,34 @@ def write_report(dg: Diagnosis, out: Path) -> list[Path]:
     return files
 
 
+def _params_line(block: dict) -> str:
+    p = dict(block["params"])
+    wob = p.pop("mean_wob_n", None)
+    b0w = p.pop("b0_nm_at_mean_wob", None)
+    parts = []
+    if b0w is not None:
+        parts.append(f"b0 = {b0w:.4g} N m at the record's mean WOB {wob:.4g} N (= {p['b0']:.4g} N m scaled "
+                     f"to "
+                     "the law's 245 kN reference)")
+    else:
+        parts.append(f"b0 = {p['b0']:.4g} N m (record torque scale; WOB unknown)")
+    p.pop("b0")
+    parts += [f"{k} = {v:.4g}" for k, v in p.items() if v is not None]
+    s = "Parameters (speed in RPM inside the law, acceleration rad/s²): " + ", ".join(parts) + "."
+    if block.get("at_bounds"):
+        s += f" **At a fit bound (a limit, not an estimate): {', '.join(block['at_bounds'])}.**"
+    return s
+
+
 def findings_table(findings: list[dict]) -> list[str]:
     """Markdown table rows of the supported causes (the JSON ``findings`` list)."""
-    rows = ["| cause | parameters | held-out RMSE before → after [N m] | gain | Wilcoxon p |",
+    rows = ["| cause | parameters | held-out RMSE before → after [N m] | change | Wilcoxon p |",
             "|---|---|---|---|---|"]
     for f in findings:
-        ps = ", ".join(f"{k} = {v:.3g}" for k, v in f["params"].items() if v is not None)
+        ps = ", ".join(f"{k} = {v:.3g}" for k, v in f["params"].items()
+                       if isinstance(v, float) and k not in ("b0_mean", "b0_min", "b0_max"))
+        marg = " (marginal)" if f["statistic"].get("marginal") else ""
         rows.append(f"| {f['cause']} | {ps} | {f['heldout_rmse_before_nm']:.4g} → "
-                    f"{f['heldout_rmse_after_nm']:.4g} | {f['gain_pct']:.1f} % | "
-                    f"{f['statistic']['p_value']:.2g} |")
+                    f"{f['heldout_rmse_after_nm']:.4g} | {_change(f['gain_pct'])} | "
+                    f"{f['statistic']['p_value']:.2g}{marg} |")
     return rows

@@ -23,7 +23,7 @@ from .record import DiagnosisInputError, Record
 __all__ = ["MIN_CYCLES", "STICK_FRACTION", "Segmentation", "check_signature", "segment"]
 
 MIN_STICK_SAMPLES = 2  # a stick phase must last longer than one sample (noise crosses in one)
-MIN_FOLD_R2 = {"bit speed": 0.5, "torque": 0.1}  # variance explained by the mean cycle (signature)
+MIN_FOLD_R2 = {"bit speed": 0.2, "torque": 0.1}  # variance explained by the mean cycle (signature)
 MIN_STICK_SLIP_HZ = 0.01  # the slowest torsional mode of a ~10 km string is ~0.05 Hz
 MIN_CYCLES = 8  # one-sided paired signed-rank test on k cycles reaches p < 0.01 only for k >= 8
 STICK_FRACTION = 0.05

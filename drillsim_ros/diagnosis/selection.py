@@ -30,7 +30,7 @@ __all__ = ["ALPHA", "Evaluation", "Selection", "evaluate_models", "select_causes
 
 ALPHA = 0.01
 N_FOLDS = 5
-FOLD_MAX_NFEV = 8  # fold refits start at the full fit's optimum: a few Gauss-Newton steps
+FOLD_MAX_NFEV = 6  # fold refits start at the full fit's optimum: a few Gauss-Newton steps
 
 
 @dataclass

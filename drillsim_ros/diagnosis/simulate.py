@@ -14,17 +14,21 @@ finding) torque lag/delay as the record, then the same metrics are computed on b
 - ``breakaway_torque_nm``: median per-cycle torque peak around the breakaway;
 - ``period_cv``: coefficient of variation of the cycle periods (regular vs rock-driven cycles);
 - ``bit_speed_w1``: Wasserstein-1 distance of the bit-speed distribution from the measured one,
-  divided by the measured mean absolute deviation.
+  divided by the measured mean absolute deviation;
+- ``torque_curve``: RMS difference of the median torque per speed bin (10 quantile bins of the
+  measured slip speeds) and acceleration branch, divided by 10 % of the measured torque range
+  (the torque-speed relation the simulated bit actually goes through, loops included).
 
 Score (lower = closer) = sqrt(mean of e_k^2) over the metrics with
 e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, breakaway_torque_nm;
 (sf_sim - sf_meas) / max(sf_meas, 0.05) for the stick fraction; (cv_sim - cv_meas) / 0.05 for period_cv;
 bit_speed_w1 itself; a simulation without stick-slip counts e = 1 for every stick-slip metric.
 
-Calibration (the baseline and the extended law alike): the law's b0 and b2 (the scale and the
-fraction-term amplitude, which set the breakaway peak against the slip torque and hence the
-stick-slip) are scaled by factors on a grid, then a finer grid around the best, minimising the score
-on a calibration window; each b2 factor is one batched Simulator run whose points differ only in b0
+Calibration (the baseline and the extended law alike): three factors on the law - b0 (scale), the
+fraction term's amplitude (b2) and its speed stretch (f(x) -> f(x / s): b2 s^-b4, b3 s^-b5), which
+set the breakaway peak against the slip torque and where the bit re-sticks - on a 5 x 5 x 5 grid
+then a 3 x 3 x 3 grid around the best, minimising the score on the first CAL_WINDOW_S of the record;
+each (amplitude, stretch) pair is one batched Simulator run whose points differ only in b0
 (``Simulator.set_rock_factor``). A rock-variability finding enters as the estimated b0(t) (rock factor
 over time). The top drive follows the measured surface speed (TopDriveConfig(time_constant_s=0,
 max_acceleration_rad_s2=1e6); setpoints per 0.1 s chunk), started from rest with a 5 s ramp and a
@@ -62,20 +66,23 @@ __all__ = [
     "static_stiffness_nm_per_rad",
 ]
 
-WARMUP_S = 30.0
+WARMUP_S = 20.0
 RAMP_S = 5.0
 CHUNK_S = 0.1
 DT_SIM_S = 5e-4
-CAL_WINDOW_S = 200.0
-S2_GRID = (0.6, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)
-S0_GRID = (0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.18)
+CAL_WINDOW_S = 100.0
+S2_GRID = (0.75, 0.9, 1.0, 1.12, 1.3)
+SW_GRID = (0.75, 0.9, 1.0, 1.12, 1.3)
+S0_GRID = (0.9, 0.95, 1.0, 1.05, 1.1)
 METRICS = ("stick_slip_hz", "ss", "stick_fraction", "slip_peak_speed_ratio", "breakaway_torque_nm",
-           "period_cv", "bit_speed_w1")
+           "period_cv", "bit_speed_w1", "torque_curve")
 SCORE_DEFINITION = (
     "sqrt(mean of e_k^2) over the metrics: e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, "
     "breakaway_torque_nm; (sf - sf_meas)/max(sf_meas, 0.05) for stick_fraction; (cv - cv_meas)/0.05 for "
     "period_cv; bit_speed_w1 = Wasserstein-1 distance of the bit-speed distributions / measured mean "
-    "absolute deviation; no simulated stick-slip: e = 1 for every stick-slip metric. Simulated channels "
+    "absolute deviation; torque_curve = RMS difference of the median torque per speed bin and acceleration "
+    "branch (slip samples) / (10 % of the measured torque range); no simulated stick-slip: e = 1 for every "
+    "stick-slip metric. Simulated channels "
     "pass the record's measurement chain first. Lower = closer to the record."
 )
 
@@ -169,12 +176,42 @@ def dynamics_metrics(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float
     return out
 
 
+def torque_curve(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, edges: np.ndarray,
+                 guard: int = 3) -> np.ndarray:
+    """Median torque per speed bin and acceleration branch on slip samples, shape (2, len(edges) - 1).
+
+    Slip = bit speed above 5 % of Omega, ``guard`` samples from every transition left out; the
+    acceleration sign from a quadratic Savitzky-Golay derivative over ~40 ms. NaN: < 5 samples.
+    """
+    from scipy.signal import savgol_filter
+
+    nsg = max(5, round(0.04 / dt_s) | 1)
+    a = savgol_filter(w, nsg, 2, deriv=1, delta=dt_s) if w.size > nsg else np.gradient(w, dt_s)
+    slip = w > STICK_FRACTION * omega_ref
+    ok = slip.copy()
+    for s, e in zip(*runs(slip)):
+        ok[s: min(e, s + guard)] = False
+        ok[max(s, e - guard): e] = False
+    out = np.full((2, edges.size - 1), np.nan)
+    b = np.clip(np.searchsorted(edges, w, side="right") - 1, 0, edges.size - 2)
+    inside = ok & (w >= edges[0]) & (w <= edges[-1])
+    for k, sel in enumerate((a > 0, a < 0)):
+        m = inside & sel
+        for j in range(edges.size - 1):
+            v = T[m & (b == j)]
+            if v.size >= 5:
+                out[k, j] = float(np.median(v))
+    return out
+
+
 def _w1(a: np.ndarray, b: np.ndarray) -> float:
     qs = np.linspace(0.005, 0.995, 199)
     return float(np.mean(np.abs(np.quantile(a, qs) - np.quantile(b, qs))))
 
 
-def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray) -> tuple[float, dict]:
+def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray,
+          curve_sim: np.ndarray | None = None, curve_meas: np.ndarray | None = None,
+          torque_range: float = 0.0) -> tuple[float, dict]:
     """Score of ``sim`` against ``meas`` (SCORE_DEFINITION); returns (score, per-metric errors)."""
     e: dict[str, float] = {}
     no_ss = sim.get("stick_slip_hz") is None
@@ -190,6 +227,10 @@ def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray) -
     if w_sim is not None:
         mad = float(np.mean(np.abs(w_meas - np.mean(w_meas))))
         e["bit_speed_w1"] = _w1(w_sim, w_meas) / mad if mad > 0 else 0.0
+    if curve_sim is not None and curve_meas is not None and torque_range > 0:
+        dd = curve_sim - curve_meas
+        e["torque_curve"] = (float(np.sqrt(np.nanmean(dd * dd))) / (0.1 * torque_range)
+                             if np.isfinite(dd).any() else 1.0)
     v = np.asarray(list(e.values()), float)
     return float(np.sqrt(np.mean(v * v))), {k: float(x) for k, x in e.items()}
 
@@ -209,6 +250,7 @@ def run_batch(
     rock: np.ndarray,
     b0_factors: np.ndarray,
     top_drive: TopDriveConfig | None = None,
+    chunk_s: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Simulate P = b0_factors.size points (only b0 differs) under the record's inputs.
 
@@ -219,14 +261,14 @@ def run_batch(
     P = int(b0_factors.size)
     sub = max(1, round(dt_rec / DT_SIM_S))
     dt_sim = dt_rec / sub
-    per = max(1, round(CHUNK_S / dt_rec))
+    per = max(1, round((chunk_s or CHUNK_S) / dt_rec))
     n = omega.size
     nch = math.ceil(n / per)
     om, wb, rk = _chunks(omega, per, nch), _chunks(wob, per, nch), _chunks(rock, per, nch)
     sim = Simulator(rom, law, dt=dt_sim, top_drive=td, n_points=P, parallel=False)
     sim.set_rock_factor(b0_factors * rk[0])
     sim.reset(0.0, wb[0])
-    ramp_chunks = max(1, round(RAMP_S / CHUNK_S))
+    ramp_chunks = max(1, round(RAMP_S / (per * dt_rec)))
     steps_chunk = per * sub
     for i in range(ramp_chunks):
         sim.set_setpoints(omega_set_rad_s=om[0] * (i + 1) / ramp_chunks)
@@ -234,12 +276,19 @@ def run_batch(
     sim.advance(round((WARMUP_S - RAMP_S) / dt_sim))
     ws = np.empty((nch * per, P))
     Ts = np.empty((nch * per, P))
-    for c in range(nch):
+    c = 0
+    while c < nch:
+        # consecutive chunks with the same inputs (within 1e-4) run in one kernel call
+        e = c + 1
+        while (e < nch and e - c < 100 and abs(om[e] - om[c]) <= 1e-4 * max(abs(om[c]), 1e-3)
+               and abs(wb[e] - wb[c]) <= 1e-4 * wb[c] and abs(rk[e] - rk[c]) <= 1e-4 * rk[c]):
+            e += 1
         sim.set_setpoints(omega_set_rad_s=om[c], wob_n=wb[c])
         sim.set_rock_factor(b0_factors * rk[c])
-        tr = sim.advance(steps_chunk, record_every=1)
-        ws[c * per : (c + 1) * per] = block_average(tr.bit_speed_rad_s, sub)
-        Ts[c * per : (c + 1) * per] = block_average(tr.bit_torque_nm, sub)
+        tr = sim.advance(steps_chunk * (e - c), record_every=1)
+        ws[c * per : e * per] = block_average(tr.bit_speed_rad_s, sub)
+        Ts[c * per : e * per] = block_average(tr.bit_torque_nm, sub)
+        c = e
     return ws[:n], Ts[:n], sim.ok.copy()
 
 
@@ -250,8 +299,9 @@ def _measure(w: np.ndarray, T: np.ndarray, chain: MeasurementChain, dt_rec: floa
     return centred_smooth(w, chain.window), centred_smooth(Tm, chain.window)
 
 
-def _scaled(law: BitRockLaw, s2: float) -> BitRockLaw:
-    return dataclasses.replace(law, b2=law.b2 * s2)
+def _scaled(law: BitRockLaw, s2: float, sw: float = 1.0) -> BitRockLaw:
+    """Fraction term scaled by s2 in amplitude and stretched by sw in speed: f(x) -> s2 f(x / sw)."""
+    return dataclasses.replace(law, b2=law.b2 * s2 * sw ** (-law.b4), b3=law.b3 * sw ** (-law.b5))
 
 
 @dataclass
@@ -270,7 +320,7 @@ class ModelRun:
 
 def _grid_key(g: dict) -> tuple[float, float]:
     """Lowest score; ties go to the factors closest to 1 (the fit level's values)."""
-    return (g["score"], abs(math.log(g["b2_factor"])) + abs(math.log(g["b0_factor"])))
+    return (g["score"], sum(abs(math.log(g[k])) for k in ("b0_factor", "b2_factor", "speed_factor")))
 
 
 def calibrate_and_score(
@@ -282,6 +332,7 @@ def calibrate_and_score(
     wob: np.ndarray,
     top_drive: TopDriveConfig | None = None,
     cal_window_s: float = CAL_WINDOW_S,
+    chunk_s: float | None = None,
 ) -> tuple[dict, dict[str, ModelRun], SimTraces]:
     """Calibrate each model (b0, b2 factors) on a window and score it on the whole record.
 
@@ -292,9 +343,18 @@ def calibrate_and_score(
     oref = seg.omega_ref_rad_s
     guard = seg.guard
     n = rec.n
-    ncal = min(n, max(round(cal_window_s / dt), 1))
+    period = float(np.median(np.diff(rec.time_s[seg.onsets]))) if seg.onsets.size > 1 else cal_window_s
+    cal_s = min(cal_window_s, max(20.0 * period, 20.0))  # ~20 cycles at least, at most cal_window_s
+    ncal = min(n, max(round(cal_s / dt), 1))
     meas_full = dynamics_metrics(rec.bit_speed_rad_s, rec.bit_torque_nm, dt, oref, guard)
     meas_full["bit_speed_w1"] = 0.0
+    meas_full["torque_curve"] = 0.0
+    ws_slip = rec.bit_speed_rad_s[rec.bit_speed_rad_s > STICK_FRACTION * oref]
+    edges = np.quantile(ws_slip, np.linspace(0.0, 1.0, 11)) if ws_slip.size > 20 else np.array([0.0, 1.0])
+    T = rec.bit_torque_nm
+    trange = float(np.quantile(T, 0.99) - np.quantile(T, 0.01))
+    curve_full = torque_curve(rec.bit_speed_rad_s, T, dt, oref, edges, guard)
+    curve_cal = torque_curve(rec.bit_speed_rad_s[:ncal], T[:ncal], dt, oref, edges, guard)
     meas_cal = dynamics_metrics(rec.bit_speed_rad_s[:ncal], rec.bit_torque_nm[:ncal], dt, oref, guard)
     runs_: dict[str, ModelRun] = {}
     traces: dict[str, np.ndarray] = {"measured": rec.bit_speed_rad_s}
@@ -302,40 +362,44 @@ def calibrate_and_score(
         rk = np.ones(n) if rock is None else rock
         grid: list[dict] = []
 
-        def evaluate(s2: float, s0s: np.ndarray, _law=law, _chain=chain, _rk=rk, _grid=grid) -> None:
-            ws, Ts, ok = run_batch(rom, _scaled(_law, s2), omega[:ncal], wob[:ncal], dt, _rk[:ncal], s0s,
-                                   top_drive)
+        def evaluate(s2: float, sw: float, s0s: np.ndarray, _law=law, _chain=chain, _rk=rk,
+                     _grid=grid) -> None:
+            ws, Ts, ok = run_batch(rom, _scaled(_law, s2, sw), omega[:ncal], wob[:ncal], dt, _rk[:ncal], s0s,
+                                   top_drive, chunk_s)
             for j, s0 in enumerate(s0s):
-                if not ok[j]:
-                    _grid.append({"b2_factor": s2, "b0_factor": float(s0), "score": math.inf})
-                    continue
-                wm, Tm = _measure(ws[:, j], Ts[:, j], _chain, dt)
-                m = dynamics_metrics(wm, Tm, dt, oref, guard)
-                sc, _ = score(m, meas_cal, wm, rec.bit_speed_rad_s[:ncal])
-                _grid.append({"b2_factor": s2, "b0_factor": float(s0), "score": sc})
+                g = {"b0_factor": float(s0), "b2_factor": float(s2), "speed_factor": float(sw),
+                     "score": math.inf}
+                if ok[j]:
+                    wm, Tm = _measure(ws[:, j], Ts[:, j], _chain, dt)
+                    m = dynamics_metrics(wm, Tm, dt, oref, guard)
+                    g["score"], _ = score(m, meas_cal, wm, rec.bit_speed_rad_s[:ncal],
+                                          torque_curve(wm, Tm, dt, oref, edges, guard), curve_cal, trange)
+                _grid.append(g)
 
-        s0g = np.asarray(S0_GRID)
-        for s2 in S2_GRID:
-            evaluate(s2, s0g)
+        for sw in SW_GRID:
+            for s2 in S2_GRID:
+                evaluate(s2, sw, np.asarray(S0_GRID))
         best = min(grid, key=_grid_key)
         # finer grid around the best point
-        fs2 = [best["b2_factor"] * f for f in (0.94, 1.0, 1.06)]
-        fs0 = np.asarray([best["b0_factor"] * f for f in (0.975, 1.0, 1.025)])
-        for s2 in fs2:
-            evaluate(s2, fs0)
+        for sw in (best["speed_factor"] * f for f in (0.95, 1.0, 1.05)):
+            for s2 in (best["b2_factor"] * f for f in (0.95, 1.0, 1.05)):
+                evaluate(s2, sw, np.asarray([best["b0_factor"] * f for f in (0.975, 1.0, 1.025)]))
         best = min(grid, key=_grid_key)
-        claw = dataclasses.replace(_scaled(law, best["b2_factor"]), b0=law.b0 * best["b0_factor"])
-        ws, Ts, ok = run_batch(rom, claw, omega, wob, dt, rk, np.ones(1), top_drive)
+        fac = {k: best[k] for k in ("b0_factor", "b2_factor", "speed_factor")}
+        claw = dataclasses.replace(_scaled(law, best["b2_factor"], best["speed_factor"]),
+                                   b0=law.b0 * best["b0_factor"])
+        ws, Ts, ok = run_batch(rom, claw, omega, wob, dt, rk, np.ones(1), top_drive, chunk_s)
         if not ok[0]:
-            runs_[name] = ModelRun(claw, {"b0_factor": best["b0_factor"], "b2_factor": best["b2_factor"]},
-                                   {"error": "simulation failed numerically"}, math.inf, {}, grid, None,
+            runs_[name] = ModelRun(claw, fac, {"error": "simulation failed numerically"}, math.inf, {}, grid,
+                                   None,
                                    False)
             continue
         wm, Tm = _measure(ws[:, 0], Ts[:, 0], chain, dt)
         m = dynamics_metrics(wm, Tm, dt, oref, guard)
-        sc, errs = score(m, meas_full, wm, rec.bit_speed_rad_s)
+        sc, errs = score(m, meas_full, wm, rec.bit_speed_rad_s, torque_curve(wm, Tm, dt, oref, edges, guard),
+                         curve_full, trange)
         m["bit_speed_w1"] = errs.get("bit_speed_w1")
-        runs_[name] = ModelRun(claw, {"b0_factor": best["b0_factor"], "b2_factor": best["b2_factor"]}, m, sc,
-                               errs, grid, wm)
+        m["torque_curve"] = errs.get("torque_curve")
+        runs_[name] = ModelRun(claw, fac, m, sc, errs, grid, wm)
         traces[name] = wm
     return meas_full, runs_, SimTraces(rec.time_s - rec.time_s[0], traces)

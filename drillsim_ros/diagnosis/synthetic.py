@@ -1,19 +1,26 @@
-"""Test-data generator: the project's Simulator plus a field-like measurement chain, with a hidden
-bit/rock effect drawn at random.
+"""Test-data generator: the project's Simulator plus a measurement chain (chain.py), with a hidden
+bit/rock or sensor effect drawn at random.
 
-Chain (as in the paper's 50 Hz downhole sub, Sec. 1 and 2.2): the simulator's 2 kHz bit speed and
-torque are block-averaged to 50 Hz, Gaussian noise is added, and both channels are smoothed with a
-centred sliding window of ``window`` samples. Hidden effects:
+Chain (as in the paper's 50 Hz downhole sub, Sec. 1 and 2.2): the simulator's 2 kHz torque passes
+the torque sensor (delay, first-order lag: ``MeasurementChain.torque_sensor``), both channels are
+block-averaged to the output rate (25, 50 or 100 Hz), Gaussian noise is added and both are smoothed
+with a centred window of ``window`` samples (1, 3, 5 or 7). Hidden effects (``EFFECTS``):
 
 - ``none``: Eq. 11 law (b4 = 1, b5 = 2, H = 0);
 - ``shape``: Eq. 12 exponents b4, b5 (H = 0);
 - ``hysteresis``: Eq. 11 + Eq. 13 (beta1, beta2);
 - ``shape+hysteresis``: Eq. 12 + Eq. 13;
-- ``sensor_lag``: Eq. 11 physics, the torque channel passes a first-order lag tau_s before the chain;
-- ``rock_variability``: Eq. 11 with b0 redrawn at every stick onset (``Simulator.set_law``),
-  log-normal with coefficient of variation b0_cv.
+- ``paper_law``: the paper's own law (Sec. 3: b2 2.56, b3 0.38, b4 0.78, b5 1.1, beta2 10.6) with
+  strong hysteresis beta1 = 0.56 (model 3), at low surface speed 85-95 RPM (issue 10's trap);
+- ``sensor_lag``: Eq. 11 physics, the torque channel passes a first-order lag tau_s;
+- ``sensor_delay``: Eq. 11 physics, the torque channel is delayed by delay_s (DAQ misalignment);
+- ``rock_variability``: b0 jumps at random times (Poisson, not at cycle boundaries), log-normal
+  levels with coefficient of variation b0_cv (``Simulator.set_rock_factor`` per 0.1 s chunk);
+- ``rock_drift``: b0 drifts continuously (Ornstein-Uhlenbeck in log b0, correlation time 5-20 s).
 
-The operating point (surface RPM, WOB) is drawn until the record shows stick-slip.
+The operating point (85-130 RPM, 215-267 kN) is drawn until the record shows stick-slip. The
+realised b0_cv (``truth["b0_cv_realised"]``) is the coefficient of variation of b0(t) over the
+record's slip samples (where the torque shows the rock).
 """
 
 from __future__ import annotations
@@ -26,24 +33,30 @@ import numpy as np
 
 from drillsim_ros.model import Simulator, build_rom, load_string_config, rpm_to_rad_s
 from drillsim_ros.model.analysis import stick_onsets
-from drillsim_ros.model.laws import BitRockLaw, FlexibleLaw, HystereticLaw, ReversibleLaw
+from drillsim_ros.model.laws import PAPER, BitRockLaw, FlexibleLaw, HystereticLaw, ReversibleLaw
 
-from .chain import block_average, centred_smooth
+from .chain import MeasurementChain, block_average, centred_smooth
 from .record import Record
 
-__all__ = ["EFFECTS", "Synthetic", "generate", "write_csv"]
+__all__ = ["CAUSES_OF", "EFFECTS", "Synthetic", "generate", "write_csv"]
 
-EFFECTS = ("none", "shape", "hysteresis", "shape+hysteresis", "sensor_lag", "rock_variability")
+EFFECTS = ("none", "shape", "hysteresis", "shape+hysteresis", "paper_law", "sensor_lag", "sensor_delay",
+           "rock_variability", "rock_drift")
 CAUSES_OF = {
     "none": [],
     "shape": ["shape"],
     "hysteresis": ["hysteresis"],
     "shape+hysteresis": ["shape", "hysteresis"],
+    "paper_law": ["shape", "hysteresis"],
     "sensor_lag": ["sensor_lag"],
+    "sensor_delay": ["sensor_lag"],
     "rock_variability": ["rock_variability"],
+    "rock_drift": ["rock_variability"],
 }
 DT_S = 5e-4
-OUT_RATE_HZ = 50.0
+OUT_RATES_HZ = (25.0, 50.0, 100.0)
+WINDOWS = (1, 3, 5, 7)
+CHUNK_S = 0.1
 
 
 @dataclass
@@ -58,11 +71,17 @@ class Synthetic:
     surface_rpm: float = 0.0
     wob_n: float = 0.0
     window: int = 1
+    rate_hz: float = 50.0
+    rock_factor: np.ndarray | None = None  # b0(t) / b0 at the output samples
 
 
 def _draw_law(effect: str, rng: np.random.Generator) -> tuple[BitRockLaw, dict[str, float]]:
     b0 = float(rng.uniform(2800.0, 4000.0))
     truth: dict[str, float] = {"b0": b0}
+    if effect == "paper_law":
+        p = {k: PAPER[k] for k in ("b2", "b3", "b4", "b5", "beta2")}
+        truth.update(p, beta1=0.56)
+        return HystereticLaw(b0=b0, beta1=0.56, **p), truth
     if "shape" in effect:
         b4 = float(rng.uniform(0.6, 0.9))
         b5 = float(rng.uniform(1.0, 1.3))
@@ -84,56 +103,75 @@ def _draw_law(effect: str, rng: np.random.Generator) -> tuple[BitRockLaw, dict[s
     return ReversibleLaw(b0=b0, b2=b2, b3=b3), truth
 
 
-def _simulate(
-    rom,
-    law: BitRockLaw,
-    omega: float,
-    wob: float,
-    warmup_s: float,
-    duration_s: float,
-    top_drive,
-    b0_factors: np.ndarray | None,
-    tau_s: float | None,
-    block: int,
-) -> tuple[np.ndarray, ...]:
-    """Simulate and block-average on the fly (memory ~ output size): t, w, T (lagged), top speed, b0 used."""
-    from scipy.signal import lfilter
+def _rock_path(effect: str, n_chunks: int, rng: np.random.Generator) -> tuple[np.ndarray | None, dict]:
+    """b0 factor per 0.1 s chunk (mean ~1) for the rock effects; None otherwise."""
+    if effect == "rock_variability":
+        cv = float(rng.uniform(0.08, 0.2))
+        s = np.sqrt(np.log1p(cv * cv))
+        mean_gap_s = float(rng.uniform(3.0, 12.0))
+        t = np.arange(n_chunks) * CHUNK_S
+        n_changes = rng.poisson(t[-1] / mean_gap_s) + 1
+        times = np.sort(rng.uniform(0.0, t[-1], n_changes))
+        levels = np.exp(rng.normal(-0.5 * s * s, s, n_changes + 1))
+        return levels[np.searchsorted(times, t)], {"b0_cv": cv, "rock_mean_gap_s": mean_gap_s}
+    if effect == "rock_drift":
+        cv = float(rng.uniform(0.08, 0.2))
+        s = np.sqrt(np.log1p(cv * cv))
+        tc = float(rng.uniform(5.0, 20.0))
+        a = np.exp(-CHUNK_S / tc)
+        x = np.empty(n_chunks)
+        x[0] = rng.normal(0.0, s)
+        e = rng.normal(0.0, s * np.sqrt(1.0 - a * a), n_chunks)
+        for i in range(1, n_chunks):
+            x[i] = a * x[i - 1] + e[i]
+        return np.exp(x - 0.5 * s * s), {"b0_cv": cv, "rock_correlation_s": tc}
+    return None, {}
 
+
+def _simulate(rom, law: BitRockLaw, omega: float, wob: float, warmup_s: float, duration_s: float, top_drive,
+              rock: np.ndarray | None, chain: MeasurementChain) -> tuple[np.ndarray, ...]:
+    """Simulate, pass the torque sensor and block-average on the fly (memory ~ output size).
+
+    Returns t, w, T (sensor output), top speed, rock factor (each at the output rate, before noise and
+    smoothing).
+    """
     sim = Simulator(rom, law, dt=DT_S, top_drive=top_drive)
     sim.reset(0.0, wob)  # start-up from rest: the bit sticks first, then the stick-slip limit cycle
     sim.set_setpoints(omega_set_rad_s=omega)
     sim.advance(round(warmup_s / DT_S))
-    chunk = 5 * block  # 0.1 s at 50 Hz output
-    n_chunks = int(np.ceil(duration_s / (chunk * DT_S)))
-    outs: list[list[np.ndarray]] = [[], [], [], []]
-    armed = False
-    k = 0
-    used = [1.0]
-    zi = None
-    alpha = np.exp(-DT_S / tau_s) if tau_s else 0.0
-    for _ in range(n_chunks):
+    chunk = round(CHUNK_S / DT_S)
+    n_chunks = int(np.ceil(duration_s / CHUNK_S))
+    outs: list[list[np.ndarray]] = [[], [], [], [], []]
+    T_hist = np.zeros(0)
+    timing = chain.tau_s or chain.delay_s
+    keep = int(np.ceil((chain.delay_s + 10 * chain.tau_s) / DT_S)) + 2 if timing else 0
+    y_last = None
+    for c in range(n_chunks):
+        f = 1.0 if rock is None else float(rock[c])
+        sim.set_rock_factor(f)
         tr = sim.advance(chunk, record_every=1)
         w = tr.bit_speed_rad_s[:, 0]
         T = tr.bit_torque_nm[:, 0]
-        if tau_s:  # first-order torque-sensor lag at the simulator's rate, state carried over
-            if zi is None:
-                zi = [alpha * T[0]]
-            T, zi = lfilter([1.0 - alpha], [1.0, -alpha], T, zi=zi)
-        for o, x in zip(outs, (tr.time_s[:, 0], w, T, tr.top_speed_rad_s[:, 0])):
-            o.append(block_average(x, block))
-        if b0_factors is not None:
-            # Schmitt trigger as in analysis.stick_onsets: new rock at each stick onset
-            if armed and (w < 0.05 * omega).any():
-                k += 1
-                sim.set_law(type(law)(**{**law.params(), "b0": law.b0 * b0_factors[k % b0_factors.size]}))
-                used.append(float(b0_factors[k % b0_factors.size]))
-                armed = False
-            if (w > 0.5 * omega).any() and not (w[-chunk // 4 :] < 0.05 * omega).any():
-                armed = True
+        if keep:
+            # sensor at the simulator's rate, with history so the delay/lag carry across chunks
+            hist = np.concatenate([T_hist, T])
+            dl = np.interp(np.arange(hist.size) - chain.delay_s / DT_S, np.arange(hist.size), hist)
+            seg = dl[T_hist.size:]
+            if chain.tau_s:
+                from scipy.signal import lfilter
+
+                a = np.exp(-DT_S / chain.tau_s)
+                y0 = seg[0] if y_last is None else y_last
+                seg, _ = lfilter([1.0 - a], [1.0, -a], seg, zi=[a * y0])
+                y_last = float(seg[-1])
+            T_hist = hist[-keep:]
+            T = seg
+        for o, x in zip(outs, (tr.time_s[:, 0], w, T, tr.top_speed_rad_s[:, 0], np.full(chunk, f))):
+            o.append(block_average(x, chain.block))
     if not sim.ok.all():
         raise RuntimeError(f"synthetic simulation failed (status {sim.status})")
-    t, w, T, top = (np.concatenate(o) for o in outs)
-    return t - t[0], w, T, top, np.asarray(used)
+    t, w, T, top, rk = (np.concatenate(o) for o in outs)
+    return t - t[0], w, T, top, rk
 
 
 def generate(
@@ -144,9 +182,14 @@ def generate(
     noise_frac: float = 0.01,
     speed_noise_rad_s: float = 0.03,
     window: int | None = None,
+    rate_hz: float | None = None,
     string_config: str | Path | None = None,
 ) -> Synthetic:
-    """Generate a record with a hidden ``effect`` (drawn from EFFECTS when None) for ``seed``."""
+    """Generate a record with a hidden ``effect`` (drawn from EFFECTS when None) for ``seed``.
+
+    ``window`` (smoothing, samples) and ``rate_hz`` (output rate) are drawn from WINDOWS and
+    OUT_RATES_HZ when None.
+    """
     rng = np.random.default_rng(seed)
     if effect is None:
         effect = str(rng.choice(EFFECTS))
@@ -155,47 +198,45 @@ def generate(
     cfg = load_string_config(string_config)
     rom = build_rom(cfg)
     if window is None:
-        window = int(rng.choice([1, 3, 5, 7]))
-    k_block = round(1.0 / (OUT_RATE_HZ * DT_S))
+        window = int(rng.choice(WINDOWS))
+    if rate_hz is None:
+        rate_hz = float(rng.choice(OUT_RATES_HZ))
+    k_block = round(1.0 / (rate_hz * DT_S))
     for _attempt in range(40):
         law, truth = _draw_law(effect, rng)
-        rpm = float(rng.uniform(60.0, 110.0))
-        wob = float(rng.uniform(200e3, 267e3))
+        rpm = float(rng.uniform(85.0, 95.0) if effect == "paper_law" else rng.uniform(85.0, 130.0))
+        wob = float(rng.uniform(215e3, 267e3))
         omega = rpm_to_rad_s(rpm)
-        factors = None
-        if effect == "rock_variability":
-            cv = float(rng.uniform(0.08, 0.2))
-            s = np.sqrt(np.log1p(cv**2))
-            factors = np.exp(rng.normal(-0.5 * s * s, s, 400))
-            truth["b0_cv"] = cv
-        tau = float(rng.uniform(0.05, 0.25)) if effect == "sensor_lag" else None
-        t, w, T, top, used = _simulate(
-            rom, law, omega, wob, warmup_s, duration_s, cfg.top_drive, factors, tau, k_block
-        )
+        rock, rtruth = _rock_path(effect, int(np.ceil(duration_s / CHUNK_S)), rng)
+        tau = float(rng.uniform(0.05, 0.25)) if effect == "sensor_lag" else 0.0
+        dly = float(rng.uniform(0.04, 0.3)) if effect == "sensor_delay" else 0.0
+        chain = MeasurementChain(delay_s=dly, tau_s=tau, block=k_block, window=window)
+        t, w, T, top, rk = _simulate(rom, law, omega, wob, warmup_s, duration_s, cfg.top_drive, rock, chain)
         on = stick_onsets(w, omega)
         if on.size >= 10 and np.mean(np.abs(w) < 0.01 * omega) > 0.02:
             break
     else:
         raise RuntimeError(f"seed {seed}: no stick-slip operating point found for effect {effect}")
-    if factors is not None:
-        # realised spread over the complete cycles of the record (first and last partial ones dropped)
-        f_used = used[1:-1] if used.size > 3 else used
-        truth["b0_cv_realised"] = float(np.std(f_used, ddof=1) / np.mean(f_used))
-    if tau is not None:
+    truth.update(rtruth)
+    if rock is not None:
+        slip = w > 0.05 * omega
+        truth["b0_cv_realised"] = float(np.std(rk[slip]) / np.mean(rk[slip]))
+    if tau:
         truth["tau_s"] = tau
-    tb = t
-    wb = w + rng.normal(0.0, speed_noise_rad_s, tb.size)
-    Tb = T + rng.normal(0.0, noise_frac * law.b0 * wob / law.wob_ref_n, tb.size)
-    topb = top
+    if dly:
+        truth["delay_s"] = dly
+    wn = w + rng.normal(0.0, speed_noise_rad_s, w.size)
+    Tn = T + rng.normal(0.0, noise_frac * law.b0 * wob / law.wob_ref_n, T.size)
     rec = Record(
-        tb - tb[0],
-        centred_smooth(wb, window),
-        centred_smooth(Tb, window),
-        topb,
-        np.full(tb.size, wob),
+        t - t[0],
+        centred_smooth(wn, window),  # already block-averaged: the smoothing is what is left
+        centred_smooth(Tn, window),
+        top,
+        np.full(t.size, wob),
         source=f"synthetic(seed={seed}, effect={effect})",
     )
-    return Synthetic(rec, effect, list(CAUSES_OF[effect]), law, truth, rpm, wob, window)
+    return Synthetic(rec, effect, list(CAUSES_OF[effect]), law, truth, rpm, wob, window, rate_hz,
+                     None if rock is None else rk)
 
 
 def write_csv(rec: Record, path: str | Path) -> Path:
