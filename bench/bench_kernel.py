@@ -7,8 +7,9 @@ Prints the machine and the ISA copy in use, then one line per configuration
     ns_per_point_step P=<P> threads=<t> scheme=<implicit|paper> <X>
 
 for P = 1, 64, 1000, 10000 on 1 and 2 threads (X: wall clock, best of several short repeats, so
-a shared machine's other jobs inflate it least; ``cpu_ns_per_point_step`` lines give the thread
-CPU time for 1 thread), the numpy-batched reference of the same implicit step
+a shared machine's other jobs inflate it least; ``cpu_ns_per_point_step`` lines give the CPU time,
+summed over the threads for 2: on a busy machine wall / CPU shows how much of the cores it got),
+the numpy-batched reference of the same implicit step
 (``bench_sweep.NumpyBatched``: vectorised over points, safeguarded Newton on the whole batch with
 masking) and the ratio, every ISA copy at P = 1000, the sim node's case (P = 1, 1 to 20 steps
 per call, including ``reset_stats`` + ``advance`` call overhead), and threads inside the kernel
@@ -46,8 +47,8 @@ def make_sim(rom, n_points: int, scheme: str, threads: int, seed: int = 0) -> Si
     return sim
 
 
-def best_of(fn, repeats: int, cpu: bool = False) -> float:
-    clock = time.thread_time if cpu else time.perf_counter
+def best_of(fn, repeats: int, cpu: bool | str = False) -> float:
+    clock = time.process_time if cpu == "process" else time.thread_time if cpu else time.perf_counter
     best = np.inf
     for _ in range(repeats):
         t0 = clock()
@@ -65,6 +66,8 @@ def kernel_ns(rom, n_points: int, scheme: str, threads: int,
     sim.reset_stats()
     wall = best_of(lambda: sim.advance(steps), 9)
     cpu = best_of(lambda: sim.advance(steps), 9, cpu=True) if threads == 1 else np.nan
+    if threads > 1:  # CPU of all threads: shows the split costs nothing even when the cores are busy
+        cpu = best_of(lambda: sim.advance(steps), 5, cpu="process")
     assert sim.ok.all(), sim.status
     st = sim.stats
     evals = float(st[:, kernel.ST_SOLVER_ITERATIONS].sum() / max(1.0, st[:, kernel.ST_STEPS].sum()))
@@ -87,8 +90,9 @@ def numpy_ns(rom, n_points: int, steps: int) -> tuple[float, float]:
     return wall / (steps * n_points) * 1e9, float(np.max(np.abs(sim.bit_speed_rad_s[ok] - ref.w[ok])))
 
 
-def node_case(rom, steps_per_call: int, scheme: str, total_steps: int = 20000) -> float:
-    """ns per step for P = 1 as the sim node calls it: reset_stats() + advance(k) per chunk."""
+def node_case(rom, steps_per_call: int, scheme: str, total_steps: int = 20000) -> tuple[float, float]:
+    """(wall, thread CPU) ns per step for P = 1 as the sim node calls it: reset_stats() +
+    advance(k) per chunk."""
     sim = make_sim(rom, 1, scheme, 1)
     sim.advance(4000)
     calls = max(1, total_steps // steps_per_call)
@@ -98,7 +102,8 @@ def node_case(rom, steps_per_call: int, scheme: str, total_steps: int = 20000) -
             sim.reset_stats()
             sim.advance(steps_per_call)
 
-    return best_of(run, 5) / (calls * steps_per_call) * 1e9
+    n = calls * steps_per_call
+    return best_of(run, 5) / n * 1e9, best_of(run, 5, cpu=True) / n * 1e9
 
 
 def small_job_threads(rom, n_points: int, steps: int) -> tuple[float, float, float]:
@@ -133,9 +138,9 @@ def main() -> None:
                 wall, cpu, evals = kernel_ns(rom, n_points, scheme, threads, ps)
                 results[(n_points, threads, scheme)] = wall
                 print(f"ns_per_point_step P={n_points} threads={threads} scheme={scheme} {wall:.1f}")
-                if threads == 1:
-                    extra = f" law_evals_per_step={evals:.3f}" if scheme == "implicit" else ""
-                    print(f"cpu_ns_per_point_step P={n_points} threads=1 scheme={scheme} {cpu:.1f}{extra}")
+                extra = f" law_evals_per_step={evals:.3f}" if scheme == "implicit" and threads == 1 else ""
+                print(f"cpu_ns_per_point_step P={n_points} threads={threads} scheme={scheme} "
+                      f"{cpu:.1f}{extra}")
     print("numpy-batched reference of the same implicit step (1 thread), and kernel speed-up:")
     for n_points in (64, 1000) if args.quick else (64, 1000, 10000):
         steps = max(20, int(2e5 / n_points)) if n_points < 10000 else 20
@@ -155,7 +160,8 @@ def main() -> None:
     print("sim node case, P = 1, reset_stats() + advance(k) per call (k = 20 at 100 Hz publishing):")
     for scheme in ("implicit", "paper"):
         for k in (1, 5, 20, 2000):
-            print(f"ns_per_step_node P=1 steps_per_call={k} scheme={scheme} {node_case(rom, k, scheme):.1f}")
+            wall, cpu = node_case(rom, k, scheme)
+            print(f"ns_per_step_node P=1 steps_per_call={k} scheme={scheme} {wall:.1f} (cpu {cpu:.1f})")
     print("small jobs on 2 threads: threads inside the kernel vs 2 Python threads over the GIL-free call:")
     for n_points, steps in ((64, 200), (1000, 200), (1000, 2000)):
         t1, tc, tp = small_job_threads(rom, n_points, steps)
