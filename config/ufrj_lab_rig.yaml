@@ -22,6 +22,10 @@ identification:
     kg m^2; unconstrained -0.000233)) (needs > 5 % and >= 4 folds)'
   params: {J_kg_m2: 0.0035027065459679197, k_nm_rad: 3.5213830448167007, c_nm_s_rad: 0.03982513472319105,
     natural_frequency_hz: 5.04632118843474, damping_ratio: 0.17929523450049914}
-  law: extended
+  law: extended_static
   law_choice: 'law with the lower low-passed bit-speed RMSE over the record: baseline
-    4.73 rad/s, extended 4.63 rad/s'
+    2.71 rad/s, extended 2.7 rad/s, baseline_static 4.73 rad/s, extended_static 4.63
+    rad/s; config law: the lowest RMSE among laws that stick-slip live at the operating
+    point (baseline: SS 0.0332, stick fraction 0, extended: SS 0.886, stick fraction
+    0, baseline_static: SS 1.18, stick fraction 0.121, extended_static: SS 1.2, stick
+    fraction 0.129)'

@@ -70,8 +70,9 @@ from drillsim_ros.model.analysis import severity, stick_slip_frequency
 from drillsim_ros.model.config import LumpedRigConfig, TopDriveConfig
 from drillsim_ros.model.laws import PAPER, BitRockLaw, HystereticLaw, ReversibleLaw
 
-__all__ = ["IdentifiedRig", "SimRun", "fit_rig_laws", "identify_rig", "plot_rig_validation", "prepare",
-           "rig_report_section", "simulate_rig", "validate_rig"]
+__all__ = ["IdentifiedRig", "SimRun", "calibrate_rig_laws", "fit_rig_laws", "identify_rig",
+           "live_check", "plot_rig_validation", "prepare", "rig_report_section", "simulate_rig",
+           "validate_rig"]
 
 MIN_R2 = 0.7            # held-out R^2 of the bit-torque equation needed to call the rig identified
 MIN_GAIN_2DOF = 0.05    # relative held-out RMSE reduction a second DOF must bring
@@ -318,11 +319,14 @@ def _physical(f: _Fit) -> str:
 def identify_rig(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray,
                  bit_torque_nm: np.ndarray, wob_n: np.ndarray, *, n_folds: int = 5,
                  smoothing_s: float = 0.05, rate_hz: float = 200.0, window_s: float = 2.0,
-                 validate: bool = True, name: str = "identified_rig") -> IdentifiedRig:
+                 validate: bool = True, calibrate: bool = False, max_evals: int = 40,
+                 name: str = "identified_rig") -> IdentifiedRig:
     """Identify a 1- or 2-DOF lumped rig from the record (see module docstring for the criterion).
 
     Inputs shape (n,), SI (s, rad/s, rad/s, N m, N). With ``validate`` the rig is simulated with
-    fitted Eq. 11 and Eq. 12 + 13 laws under the measured motor speed and WOB (``validation``).
+    fitted Eq. 11 and Eq. 12 + 13 laws under the measured motor speed and WOB (``validation``);
+    with ``calibrate`` the laws are first refined at the dynamics level (:func:`calibrate_rig_laws`,
+    the 37-41 s window held out).
     """
     d = prepare(time_s, surface_speed_rad_s, bit_speed_rad_s, bit_torque_nm, wob_n,
                 smoothing_s=smoothing_s, rate_hz=rate_hz, window_s=window_s)
@@ -386,9 +390,18 @@ def identify_rig(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_
     rig = IdentifiedRig(True, f"identified {sel['n_dof']}-DOF lumped rig: held-out R^2 "
                               f"{sel['heldout_r2']:.3f}, natural frequency "
                               f"{params['natural_frequency_hz']:.3g} Hz",
-                        sel["n_dof"], params, fit, cfg, cands, laws)
+                        sel["n_dof"], params, fit, cfg, cands, dict(laws))
+    if calibrate:
+        rig.laws["baseline_static"], rig.laws["extended_static"] = laws["baseline"], laws["extended"]
+        laws, rig.fit["law_calibration"] = calibrate_rig_laws(
+            cfg, laws, time_s, surface_speed_rad_s, bit_speed_rad_s, wob_n, max_evals=max_evals)
+        rig.laws.update(laws)
     if validate:
-        v, traces = validate_rig(cfg, laws, time_s, surface_speed_rad_s, bit_speed_rad_s, wob_n)
+        if calibrate:  # the static fits are candidates for the config too
+            laws = {**laws, "baseline_static": rig.laws["baseline_static"],
+                    "extended_static": rig.laws["extended_static"]}
+        v, traces = validate_rig(cfg, laws, time_s, surface_speed_rad_s, bit_speed_rad_s, wob_n,
+                                 bit_torque_nm=bit_torque_nm)
         rig.validation, rig.traces = v, traces
         okl = [k for k in laws if v[k].get("stick_slip_hz") is not None]
         if not okl:
@@ -397,8 +410,23 @@ def identify_rig(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_
                           "speed with either fitted law: " + "; ".join(f"{k}: {v[k]}" for k in laws))
             rig.config = None
             return rig
-        best = min(okl, key=lambda k: v[k]["bit_speed_rmse_lp_rad_s"])
-        rig.config = cfg.with_(law=laws[best], identification={**ident, "law": best,
+        # the config serves live use: among the laws, the closest to the record (bit-speed RMSE
+        # under the measured motor speed) that also sticks-and-slips when run live at the
+        # operating point (constant setpoint through the config's top drive)
+        live = {k: live_check(cfg, laws[k]) for k in okl}
+        v["live"] = live
+        pool = [k for k in okl if live[k]["stick_slip"]] or okl
+        best = min(pool, key=lambda k: v[k]["bit_speed_rmse_lp_rad_s"])
+        v["law_choice"] += ("; config law: the lowest RMSE among laws that stick-slip live at the operating "
+                            "point (" + ", ".join(f"{k}: SS {live[k].get('ss', math.nan):.3g}, stick "
+                                                  f"fraction {live[k].get('stick_fraction', math.nan):.3g}"
+                                                  for k in okl) + ")")
+        law_best = laws[best]
+        if law_best.b4 == 1.0 and law_best.b5 == 2.0 and law_best.beta1 == 0.0:
+            law_best = ReversibleLaw(b0=law_best.b0, b1=law_best.b1, b2=law_best.b2, b3=law_best.b3,
+                                     wob_ref_n=law_best.wob_ref_n, speed_scale=law_best.speed_scale,
+                                     accel_scale=law_best.accel_scale)  # an Eq. 11 law: say so
+        rig.config = cfg.with_(law=law_best, identification={**ident, "law": best,
                                                                "law_choice": v["law_choice"]})
         v["law_in_config"] = best
     return rig
@@ -498,6 +526,81 @@ def simulate_rig(cfg: LumpedRigConfig, law: BitRockLaw, time_s: np.ndarray,
     return SimRun(*out, ok=True)
 
 
+def calibrate_rig_laws(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s: np.ndarray,
+                       surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray, wob_n: np.ndarray,
+                       *, holdout_s: tuple[float, float] | None = ANCHOR_WINDOW_S, max_evals: int = 40,
+                       dt: float = DT_SIM_S) -> tuple[dict[str, BitRockLaw], dict[str, Any]]:
+    """Refine each law at the dynamics level: Nelder-Mead on the low-passed bit-speed RMSE of the
+    simulation under the measured motor speed, on the record minus ``holdout_s`` (and the warm-up).
+
+    Parameters: log b0, log b2, log b3 (+ beta1, log beta2 for a hysteretic law); the static fit is
+    the start. Returns the refined laws and per law {start, end objective, evaluations}.
+    """
+    from scipy.optimize import minimize
+
+    t = np.asarray(time_s, float)
+    wm = np.asarray(bit_speed_rad_s, float)
+    train = t >= t[0] + WARMUP_S
+    if holdout_s is not None:
+        train &= ~((t >= holdout_s[0] - 1.0) & (t <= holdout_s[1]))  # 1 s of settling before it
+    dtr = float(np.median(np.diff(t)))
+    target = _lowpass(wm, dtr)[train]
+
+    def rebuild(law: BitRockLaw, x: np.ndarray) -> BitRockLaw:
+        kw = {"b0": math.exp(x[0]), "b2": math.exp(x[1]), "b3": math.exp(x[2])}
+        if law.is_hysteretic:
+            kw.update(beta1=float(np.clip(x[3], 0.0, 0.95)), beta2=math.exp(x[4]))
+        return type(law)(**{**law.__dict__, **kw})
+
+    out: dict[str, BitRockLaw] = {}
+    info: dict[str, Any] = {}
+    for name, law in laws.items():
+        x0 = [math.log(law.b0), math.log(law.b2), math.log(law.b3)]
+        if law.is_hysteretic:
+            x0 += [law.beta1, math.log(law.beta2)]
+
+        def cost(x: np.ndarray, law: BitRockLaw = law) -> float:
+            try:
+                trial = rebuild(law, x)
+            except ValueError:
+                return 1e3
+            run = simulate_rig(cfg, trial, t, surface_speed_rad_s, wob_n, dt=dt)
+            if not run.ok:
+                return 1e3
+            return float(np.sqrt(np.mean((_lowpass(run.bit_speed_rad_s, dtr)[train] - target) ** 2)))
+
+        c0 = cost(np.array(x0))
+        simplex = [np.array(x0)] + [np.array(x0) + 0.15 * np.eye(len(x0))[i] for i in range(len(x0))]
+        r = minimize(cost, np.array(x0), method="Nelder-Mead",
+                     options={"maxfev": max_evals, "initial_simplex": np.array(simplex), "xatol": 1e-3,
+                              "fatol": 1e-3})
+        best = rebuild(law, r.x) if r.fun < c0 else law
+        out[name] = best
+        info[name] = {"objective": "RMSE of the 10-Hz low-passed simulated vs measured bit speed [rad/s] "
+                                   "on the record without the hold-out window",
+                      "static_fit": c0, "calibrated": float(min(r.fun, c0)), "evaluations": int(r.nfev),
+                      "holdout_s": list(holdout_s) if holdout_s else None}
+    return out, info
+
+
+def live_check(cfg: LumpedRigConfig, law: BitRockLaw, seconds: float = 12.0,
+               dt: float = DT_SIM_S) -> dict[str, Any]:
+    """Run ``cfg`` live as the sim node does: constant setpoint at ``cfg.operating_point`` through
+    ``cfg.top_drive``, from the paper's initial condition; metrics over the last ``seconds`` - 2 s."""
+    speed, wob = cfg.operating_point
+    sim = Simulator(build_rom(cfg), law, dt=dt, top_drive=cfg.top_drive)
+    sim.reset(speed, wob)
+    tr = sim.advance(round(seconds / dt), record_every=max(1, round(1e-3 / dt)))
+    if not sim.ok[0]:
+        return {"ok": False, "stick_slip": False}
+    t, w = tr.time_s[:, 0], tr.bit_speed_rad_s[:, 0]
+    k = t >= 2.0
+    m = speed_metrics(t[k], w[k], speed)
+    m["ok"] = True
+    m["stick_slip"] = bool(m["ss"] > 0.5 and m["stick_fraction"] > 0.01)
+    return m
+
+
 def _lowpass(x: np.ndarray, dt: float) -> np.ndarray:
     sos = butter(4, LOWPASS_HZ, fs=1.0 / dt, output="sos")
     return sosfiltfilt(sos, x)
@@ -527,11 +630,13 @@ def speed_metrics(t: np.ndarray, w: np.ndarray, omega_ref: float, w_meas: np.nda
 
 def validate_rig(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s: np.ndarray,
                  surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray, wob_n: np.ndarray,
-                 *, dt: float = DT_SIM_S) -> tuple[dict, dict[str, np.ndarray]]:
+                 *, bit_torque_nm: np.ndarray | None = None,
+                 dt: float = DT_SIM_S) -> tuple[dict, dict[str, np.ndarray]]:
     """Simulate each law on ``cfg`` under the measured inputs and compare with the measured bit speed.
 
     Returns (metrics, traces): metrics[name] for ``measured`` and each law over the record after
     ``WARMUP_S`` and, under ``window_37_41``, on the anchor window; traces hold time and bit speeds.
+    With ``bit_torque_nm`` the simulated torque is compared too (mean, low-passed RMSE [N m]).
     """
     t = np.asarray(time_s, float)
     wm = np.asarray(bit_speed_rad_s, float)
@@ -556,6 +661,19 @@ def validate_rig(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s: np.n
         res[name] = speed_metrics(t[keep], w[keep], omega_ref, wm[keep])
         if win.sum() > 100:
             res["window_37_41"][name] = speed_metrics(t[win], w[win], om_win, wm[win])
+        if bit_torque_nm is not None:
+            tm = np.asarray(bit_torque_nm, float)
+            dtr = float(np.median(np.diff(t)))
+            e = _lowpass(run.bit_torque_nm, dtr) - _lowpass(tm, dtr)
+            for blk, m in ((res[name], keep), (res["window_37_41"].get(name), win)):
+                if blk is not None:
+                    blk["bit_torque_mean_nm"] = float(np.mean(run.bit_torque_nm[m]))
+                    blk["bit_torque_rmse_lp_nm"] = float(np.sqrt(np.mean(e[m] ** 2)))
+    if bit_torque_nm is not None:
+        tm = np.asarray(bit_torque_nm, float)
+        res["measured"]["bit_torque_mean_nm"] = float(np.mean(tm[keep]))
+        if "measured" in res["window_37_41"]:
+            res["window_37_41"]["measured"]["bit_torque_mean_nm"] = float(np.mean(tm[win]))
     good = [k for k in laws if "bit_speed_rmse_lp_rad_s" in res[k]]
     res["law_choice"] = ("law with the lower low-passed bit-speed RMSE over the record: "
                          + ", ".join(f"{k} {res[k]['bit_speed_rmse_lp_rad_s']:.3g} rad/s" for k in good))
@@ -598,12 +716,12 @@ def rig_report_section(rig: IdentifiedRig, figure: str | None = None) -> str:
         L.append(f"- {name} law ({law.name}, speed in RPM, b0 in N m at {law.wob_ref_n:.0f} N WOB): {p}")
     v = rig.validation
     if v:
-        names = [k for k in ("baseline", "extended") if k in v]
+        names = [k for k in ("baseline", "extended", "baseline_static", "extended_static") if k in v]
         L += ["", f"Simulated with the project's kernel (dt = {v['dt_s']:g} s), top drive following "
                   f"the measured motor speed, measured WOB; first {v['warmup_s']:g} s discarded. "
                   f"Metric: {v['metric']}.", ""]
         keys = ["stick_slip_hz", "ss", "stick_fraction", "slip_peak_rad_s", "bit_speed_mean_rad_s",
-                "bit_speed_rmse_lp_rad_s", "bit_speed_corr"]
+                "bit_speed_rmse_lp_rad_s", "bit_speed_corr", "bit_torque_mean_nm", "bit_torque_rmse_lp_nm"]
         for title, block in (("whole record", v), ("window 37–41 s (Lobo et al. 2020 calibration window)",
                                                   v.get("window_37_41", {}))):
             if not block:
@@ -616,6 +734,25 @@ def rig_report_section(rig: IdentifiedRig, figure: str | None = None) -> str:
             L += [""]
         L.append(f"- Law written to the rig config: {v.get('law_in_config', '—')} "
                  f"({v.get('law_choice', '')}).")
+        if v.get("live"):
+            L += ["", "Run live (constant setpoint at the operating point through the config's top drive, "
+                      "as `python -m drillsim_ros sim` does):", "",
+                  "| law | SS | stick fraction | stick-slip [Hz] | slip peak [rad/s] |",
+                  "|---|---|---|---|---|"]
+            for k, m in v["live"].items():
+                L.append(f"| {k} | {_fmt(m.get('ss'))} | {_fmt(m.get('stick_fraction'))} | "
+                         f"{_fmt(m.get('stick_slip_hz'))} | {_fmt(m.get('slip_peak_rad_s'))} |")
+            L.append("")
+        ext = rig.laws.get("extended")
+        if ext is not None and ext.beta1 < 0.01:
+            L.append(f"- The extended law's hysteresis is not supported at the dynamics level: the "
+                     f"calibration drove beta1 to {ext.beta1:.3g}, so the extended law is an Eq. 11 law "
+                     "(other b0..b3, where its simplex ended).")
+        cal = rig.fit.get("law_calibration")
+        if cal:
+            L.append("- Dynamics-level calibration (" + next(iter(cal.values()))["objective"] + "): "
+                     + "; ".join(f"{k} {c['static_fit']:.3g} → {c['calibrated']:.3g} rad/s "
+                                 f"({c['evaluations']} simulations)" for k, c in cal.items()) + ".")
     if figure:
         L += ["", f"![simulated vs measured bit speed]({figure})"]
     return "\n".join(L) + "\n"
@@ -679,6 +816,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", type=Path, help="markdown section to write")
     ap.add_argument("--figure", type=Path, help="PNG of simulated vs measured bit speed")
     ap.add_argument("--name", default="identified_rig")
+    ap.add_argument("--no-calibrate", action="store_true",
+                    help="keep the static law fits (skip the dynamics-level refinement)")
     a = ap.parse_args(argv)
     try:
         c = _load_csv(a.record)
@@ -686,7 +825,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     rig = identify_rig(c["time_s"], c["surface_speed_rad_s"], c["bit_speed_rad_s"], c["bit_torque_nm"],
-                       c["wob_n"], name=a.name)
+                       c["wob_n"], name=a.name, calibrate=not a.no_calibrate)
     fig = plot_rig_validation(rig, a.figure) if a.figure else None
     text = rig_report_section(rig, fig.name if fig else None)
     if a.report:
