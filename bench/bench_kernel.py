@@ -150,13 +150,12 @@ def main() -> None:
         print(f"ratio_numpy_over_kernel P={n_points} threads=1 scheme=implicit {ns / k:.1f} "
               f"(max |dw| kernel vs numpy after {steps} steps: {dw:.1e} rad/s)")
     print("every ISA copy (bit-identical results), P = 1000, 1 thread:")
-    prev = kernel.isa()
     for isa in kernel.supported_isas():
         kernel.set_isa(isa)
         for scheme in ("implicit", "paper"):
             wall, cpu, _ = kernel_ns(rom, 1000, scheme, 1, args.point_steps / 2)
             print(f"ns_per_point_step P=1000 threads=1 scheme={scheme} isa={isa} {wall:.1f} (cpu {cpu:.1f})")
-    kernel.set_isa(prev)
+    kernel.set_isa("auto")
     print("sim node case, P = 1, reset_stats() + advance(k) per call (k = 20 at 100 Hz publishing):")
     for scheme in ("implicit", "paper"):
         for k in (1, 5, 20, 2000):

@@ -25,10 +25,9 @@ ISAS = kernel.supported_isas()
 
 @pytest.fixture
 def isa():
-    """Restore automatic ISA selection's copy after a test that forces one."""
-    prev = kernel.isa()
+    """Back to automatic ISA selection after a test that forces copies."""
     yield kernel.set_isa
-    kernel.set_isa(prev)
+    kernel.set_isa("auto")
 
 
 def ref_sim(law, scheme, n=None, **kw) -> Simulator:

@@ -747,6 +747,16 @@ static PyObject *mod_set_isa(PyObject *mod, PyObject *arg)
     const char *name = PyUnicode_AsUTF8(arg);
     if (!name)
         return NULL;
+    if (!strcmp(name, "auto")) {  /* the widest supported copy, narrow copies for <= 4 points */
+        const char *prev = isa_cur->name;
+        for (int i = N_ISAS - 1; i >= 0; i--)
+            if (isa_ok[i]) {
+                isa_cur = &ISAS[i];
+                break;
+            }
+        isa_forced = 0;
+        return PyUnicode_FromString(prev);
+    }
     for (int i = 0; i < N_ISAS; i++) {
         if (!strcmp(ISAS[i].name, name)) {
             if (!isa_supported(i)) {
@@ -791,7 +801,7 @@ static PyObject *mod_supported_isas(PyObject *mod, PyObject *noargs)
 static PyMethodDef mod_methods[] = {
     {"law_array", (PyCFunction)(void (*)(void))mod_law_array, METH_FASTCALL,
      "law_array(p, w, a, wob, T[, dT_dw, dT_da]): Eq. 12 + 13 elementwise (SI in, N m out)"},
-    {"set_isa", mod_set_isa, METH_O, "set_isa(name) -> previous: select 'avx512', 'avx2' or 'baseline'"},
+    {"set_isa", mod_set_isa, METH_O, "set_isa(name) -> previous: force 'avx512', 'avx2', 'baseline', or 'auto'"},
     {"isa", mod_isa, METH_NOARGS, "isa() -> name of the instruction-set copy in use"},
     {"supported_isas", mod_supported_isas, METH_NOARGS, "ISA copies built and supported by this CPU"},
     {NULL, NULL, 0, NULL}};

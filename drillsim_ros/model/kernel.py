@@ -131,7 +131,8 @@ def supported_isas() -> list[str]:
 
 
 def set_isa(name: str) -> str:
-    """Force one copy for every call (tests run each path); returns the previous one.
+    """Force one copy for every call (tests run each path), or ``'auto'`` (the default: the widest
+    supported copy, the 4-lane one for calls with <= 4 points); returns the previous copy's name.
 
     Raises ValueError for an unknown name or one this CPU does not support.
     """
@@ -153,7 +154,7 @@ def law_with_slope_array(p: np.ndarray, w: np.ndarray, a: np.ndarray, wob: np.nd
 
 
 _env_isa = os.environ.get("DRILLSIM_KERNEL_ISA", "").strip().lower()
-if _env_isa and _env_isa != "auto":
+if _env_isa:
     try:
         set_isa(_env_isa)
     except ValueError as exc:
