@@ -93,6 +93,7 @@ def run_scenario(controller: TorqueFeedbackController | None, scenario: str | Sc
     if controller is not None:  # lock-step: the t = 0 state is answered before the first step
         u = controller.update(float(sim.surface_torque_nm[0]), st.speed_reference_rad_s)
     sim.set_setpoints(u if st.controller_on else st.speed_reference_rad_s)
+    ref_run = st.speed_reference_rad_s       # the reference in force over the period just run
     for k in range(n):
         sim.advance(steps)
         t = float(sim.surface_torque_nm[0])
@@ -102,7 +103,8 @@ def run_scenario(controller: TorqueFeedbackController | None, scenario: str | Sc
         sim.set_setpoints(u if st.controller_on else ref, st.wob_reference_n)
         sim.set_rock_factor(st.rock_strength_factor)
         out[:, k] = (sim.time_s[0], sim.bit_speed_rad_s[0], sim.top_speed_rad_s[0], t, u,
-                     st.controller_on, ref, st.phase_index)
+                     st.controller_on, ref_run, st.phase_index)
+        ref_run = ref
     if not sim.ok[0]:
         raise RuntimeError("simulation failed numerically")
     return LoopResult(*out[:5], controller_on=out[5].astype(bool), reference_rad_s=out[6],

@@ -153,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         raise _Terminated()
 
     previous = signal.signal(signal.SIGTERM, _term)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
     t0 = time.monotonic()
     try:
         card, code = run_evaluation(args.controller, args.scenario, args.out, json_path=args.json,
@@ -163,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
     for r in card["runs"]:
         phases = ", ".join(f"{p['name']}: SS {p['ss']:.3f}" if p.get("ss") is not None else p["name"]
                            for p in r["phases"])

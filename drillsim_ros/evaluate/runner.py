@@ -53,9 +53,13 @@ def parse_command(cmd: str) -> list[str]:
     return argv
 
 
-def _pdeathsig() -> None:  # runs in the child before exec (Linux only; best effort)
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+def _child_setup() -> None:
+    """Runs in the child before exec: default SIGINT (a parent started in the background has it
+    ignored, and the child would inherit that) and, on Linux, SIGTERM when this process dies."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 @dataclass
@@ -92,7 +96,7 @@ def _start(c: ChildSpec, env: dict[str, str]) -> None:
     try:
         c.proc = subprocess.Popen(c.argv, env=env, stdout=fh, stderr=subprocess.STDOUT,
                                   stdin=subprocess.DEVNULL, start_new_session=True,
-                                  preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
+                                  preexec_fn=_child_setup)
     finally:
         fh.close()
 
