@@ -2,8 +2,10 @@
 
 Answers every ``top_drive/torque`` message with one ``top_drive/speed_setpoint`` (default QoS):
 speed = reference + gain * (surface torque - torque at the first message) [rad/s], a deterministic
-function of the state. ``--wob`` also answers on ``wob_setpoint`` with the WOB reference.
-``--latched`` publishes with transient-local QoS instead. ``--stop-after N`` exits after N answers.
+function of the state. ``--wob`` also answers on ``wob_setpoint`` (``--wob-value`` N, default the
+WOB reference); ``--no-speed`` makes it a WOB-only controller. ``--latched`` publishes with
+transient-local QoS. ``--answer-first N`` answers only the first N messages (then stays connected
+and silent); ``--stop-after N`` exits after N answers.
 
     python test/lockstep_controller.py [--gain 1e-5] [--wob] [--latched] [--stop-after N]
 """
@@ -30,8 +32,11 @@ class TrivialController(Node):
         self.wob_ref = 245e3
         self.t0: float | None = None
         self.answers = 0
+        self.done = False
         self.stop_after = args.stop_after
-        self.pub = self.create_publisher(Float64, "top_drive/speed_setpoint", qos)
+        self.answer_first = args.answer_first
+        self.wob_value = args.wob_value
+        self.pub = None if args.no_speed else self.create_publisher(Float64, "top_drive/speed_setpoint", qos)
         self.pub_wob = self.create_publisher(Float64, "wob_setpoint", qos) if args.wob else None
         self.create_subscription(Float64, "top_drive/speed_reference", self._on_ref, 10)
         self.create_subscription(Float64, "wob_reference", self._on_wob_ref, 10)
@@ -46,12 +51,15 @@ class TrivialController(Node):
     def _on_torque(self, msg: Float64) -> None:
         if self.t0 is None:
             self.t0 = msg.data
-        self.pub.publish(Float64(data=self.ref + self.gain * (msg.data - self.t0)))
+        if self.answer_first and self.answers >= self.answer_first:
+            return
+        if self.pub is not None:
+            self.pub.publish(Float64(data=self.ref + self.gain * (msg.data - self.t0)))
         if self.pub_wob is not None:
-            self.pub_wob.publish(Float64(data=self.wob_ref))
+            self.pub_wob.publish(Float64(data=self.wob_ref if self.wob_value is None else self.wob_value))
         self.answers += 1
         if self.stop_after and self.answers >= self.stop_after:
-            raise SystemExit(0)
+            self.done = True
 
 
 def main() -> int:
@@ -60,6 +68,9 @@ def main() -> int:
     ap.add_argument("--wob", action="store_true")
     ap.add_argument("--latched", action="store_true")
     ap.add_argument("--stop-after", type=int, default=0)
+    ap.add_argument("--answer-first", type=int, default=0)
+    ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--wob-value", type=float, default=None)
     ap.add_argument("--name", default="trivial_controller")
     args = ap.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:])
     rclpy.init()
@@ -72,7 +83,7 @@ def main() -> int:
         ex = SingleThreadedExecutor()
     ex.add_node(node)
     try:
-        while rclpy.ok():
+        while rclpy.ok() and not node.done:
             ex.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, SystemExit, rclpy.executors.ExternalShutdownException):
         pass

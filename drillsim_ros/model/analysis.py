@@ -7,10 +7,18 @@ import numpy as np
 __all__ = ["severity", "stick_onsets", "stick_slip_frequency"]
 
 
-def severity(bit_speed_rad_s: np.ndarray, omega_ref_rad_s: float | np.ndarray) -> np.ndarray:
-    """SS = (w_max - w_min) / (2 Omega) along axis 0 (Sec. 4). Shape: input without axis 0."""
+def severity(bit_speed_rad_s: np.ndarray, top_speed_rad_s: float | np.ndarray) -> np.ndarray:
+    """SS = (w_max - w_min) / (2 Omega) along axis 0 (Sec. 4). Shape: input without axis 0.
+
+    ``top_speed_rad_s``: the top-drive speed over the same window, shape like ``bit_speed_rad_s``
+    (Omega = its MEAN along axis 0, so a controller that modulates the speed is scored by the
+    speed it drove), or Omega itself (a scalar, or an array of shape ``bit_speed.shape[1:]``).
+    """
     w = np.asarray(bit_speed_rad_s, float)
-    return (w.max(axis=0) - w.min(axis=0)) / (2.0 * np.abs(omega_ref_rad_s))
+    om = np.asarray(top_speed_rad_s, float)
+    if om.ndim > 0 and om.ndim == w.ndim and om.shape[0] == w.shape[0]:
+        om = om.mean(axis=0)
+    return (w.max(axis=0) - w.min(axis=0)) / (2.0 * np.abs(om))
 
 
 def stick_onsets(bit_speed_rad_s: np.ndarray, omega_ref_rad_s: float, stick_fraction: float = 0.05,

@@ -19,10 +19,12 @@ def build_templates(serialize, deserialize, joint_state_cls, clock_cls) -> tuple
     js.position, js.velocity, js.effort = dbl[0:2], dbl[2:4], dbl[4:6]
     clk = clock_cls()
     clk.clock.sec, clk.clock.nanosec = sec, nsec
-    for attempt in range(3):  # padding bytes are not initialised by rmw: retry on a clash
+    for attempt in range(3):  # padding bytes are not initialised by rmw: zeroed, retry on a clash
         try:
-            js_cdr = CdrTemplate(serialize(js), [("i", sec), ("I", nsec)] + [("d", d) for d in dbl])
-            clock_cdr = CdrTemplate(serialize(clk), [("i", sec), ("I", nsec)])
+            js_cdr = CdrTemplate(_zero_padding(serialize(js), js, deserialize),
+                                 [("i", sec), ("I", nsec)] + [("d", d) for d in dbl])
+            clock_cdr = CdrTemplate(_zero_padding(serialize(clk), clk, deserialize),
+                                    [("i", sec), ("I", nsec)])
             break
         except ValueError:
             if attempt == 2:
@@ -35,6 +37,22 @@ def build_templates(serialize, deserialize, joint_state_cls, clock_cls) -> tuple
             [back_clk.clock.sec, back_clk.clock.nanosec] != vals[:2]:
         raise RuntimeError("CDR template self-check failed")
     return js_cdr, clock_cdr
+
+
+def _zero_padding(data: bytes, msg, deserialize) -> bytes:
+    """Zero every byte whose value does not matter (CDR alignment padding, which rmw leaves
+    uninitialised): the published and recorded bytes are then reproducible run to run."""
+    buf = bytearray(data)
+    for i in range(len(buf)):
+        if buf[i]:
+            old, buf[i] = buf[i], 0
+            try:
+                same = deserialize(bytes(buf), type(msg)) == msg
+            except Exception:  # e.g. a zeroed length or encapsulation byte
+                same = False
+            if not same:
+                buf[i] = old
+    return bytes(buf)
 
 
 def open_recorder(value: str, overwrite: bool, node, setpoint_qos, state_qos, diag_qos, events_qos):

@@ -13,11 +13,13 @@ state, wait for the answers; then per period: apply the answers -> advance ``k``
 kernel call) -> publish -> wait (see :mod:`.lockstep`). Wall-clock pacing does not apply; the loop
 runs as fast as the controllers answer.
 
-At every period boundary (both modes): queued configuration requests run (a failing one is logged,
-never fatal), the scenario state is applied (references, controller on/off, rock factor, ``phase``
-events), then the queued setpoints. With a scenario, controller off = the setpoints are the
-references (incoming messages are recorded and counted but do not act); controller on = the
-controller's setpoints, for each kind whose topic has a publisher, else the reference.
+Scenario and inputs (both modes): right before the state at sim time t is published, the
+scenario state at t is applied (``phase`` event, references published with that state, rock
+factor, controller on/off for the period after t); right before a period is stepped, queued
+configuration requests run (a failing one is logged, never fatal), then the queued setpoints.
+With a scenario, controller off = the setpoints are the references (incoming messages are
+recorded and counted but do not act); controller on = the controller's setpoints, for each kind
+whose topic has a publisher, else the reference.
 """
 
 from __future__ import annotations
@@ -147,6 +149,7 @@ class RigRunner:
         self._phase_index = -1
         self._scn_rock = None if scenario is None else scenario.state_at(0.0).rock_strength_factor
         self._warned_free = False
+        self._controller_on = True
         self._last_timeout_log = -math.inf
         self._started_wall = math.nan
 
@@ -197,9 +200,9 @@ class RigRunner:
         if self.on_log is not None:
             self.on_log(level, text)
 
-    def _event(self, name: str, **fields: Any) -> None:
+    def _event(self, kind: str, **fields: Any) -> None:
         if self.on_event is not None:
-            self.on_event({"event": name, "sim_time_s": round(self.session.time_ns * 1e-9, 9), **fields})
+            self.on_event({"event": kind, "sim_time_s": round(self.session.time_ns * 1e-9, 9), **fields})
 
     def connected(self) -> dict[str, bool]:
         if self._connected_fn is None:
@@ -222,6 +225,7 @@ class RigRunner:
         self._scn_origin_steps = self.session.steps
         self._phase_index = -1
         self._event("reset")
+        self._scenario_update()
         self._log("info", f"reset to the initial condition at sim time {self.session.time_ns * 1e-9:.3f} s"
                   + (f"; scenario {scn.name!r} restarts" if scn is not None else ""))
 
@@ -236,26 +240,36 @@ class RigRunner:
             for note in notes if isinstance(notes, list) else ():
                 self._log("warn", note)
 
-    def _boundary(self) -> None:
-        """Requests, scenario state and queued setpoints, at a period (chunk) boundary."""
+    def _scenario_update(self) -> None:
+        """Scenario state at the current sim time (right before a state is published): phase
+        events, references, rock factor; the controller switch for the period that follows."""
+        scn = self.scenario
+        if scn is None:
+            return
+        s = self.session
+        st = scn.state_at(self._scenario_time_s())
+        if st.phase_index != self._phase_index:
+            self._phase_index = st.phase_index
+            self._event("phase", name=st.phase_name, index=st.phase_index, controller_on=st.controller_on)
+        if st.rock_strength_factor != self._scn_rock:
+            self._scn_rock = st.rock_strength_factor
+            s.set_rock_factor(st.rock_strength_factor)
+        s.speed_reference_rad_s, s.wob_reference_n = st.speed_reference_rad_s, st.wob_reference_n
+        self._controller_on = st.controller_on
+
+    def _with_references(self, sample: RigSample) -> RigSample:
+        s = self.session
+        return sample._replace(speed_reference_rad_s=s.speed_reference_rad_s,
+                               wob_reference_n=s.wob_reference_n)
+
+    def _apply_inputs(self) -> None:
+        """Requests and queued setpoints, right before a period (chunk) is stepped."""
         self._run_requests()
         s = self.session
-        controller_on = True
-        scn = self.scenario
-        if scn is not None:
-            st = scn.state_at(self._scenario_time_s())
-            if st.phase_index != self._phase_index:
-                self._phase_index = st.phase_index
-                self._event("phase", name=st.phase_name, index=st.phase_index,
-                            controller_on=st.controller_on)
-            if st.rock_strength_factor != self._scn_rock:
-                self._scn_rock = st.rock_strength_factor
-                s.set_rock_factor(st.rock_strength_factor)
-            s.speed_reference_rad_s, s.wob_reference_n = st.speed_reference_rad_s, st.wob_reference_n
-            controller_on = st.controller_on
-        tags = s.take_pending(apply_speed=controller_on, apply_wob=controller_on)
-        if scn is not None:
-            conn = self.connected() if controller_on else {}
+        on = self._controller_on
+        tags = s.take_pending(apply_speed=on, apply_wob=on)
+        if self.scenario is not None:
+            conn = self.connected() if on else {}
             s.command(speed_rad_s=None if conn.get("speed") else s.speed_reference_rad_s,
                       wob_n=None if conn.get("wob") else s.wob_reference_n)
         if tags and self.on_inputs is not None:
@@ -281,6 +295,7 @@ class RigRunner:
         self._started_wall = self._clock()
         self._event("start", scenario=None if self.scenario is None else self.scenario.name,
                     **self.start_info)
+        self._scenario_update()
 
     # -- the loop (stepping thread) ----------------------------------------------------------
     def run(self) -> None:
@@ -327,14 +342,16 @@ class RigRunner:
             now = clock()
             n = p.due_steps(now, limit=next_pub - p.steps)
             if n > 0:
-                self._boundary()
+                self._apply_inputs()
                 sample = s.advance(n)
                 p.mark_done(n)
                 if p.steps >= next_pub:
                     if p.period_done(self.k):
                         self._win_overruns += 1
                     next_pub = p.steps + self.k
+                    self._scenario_update()
                     if sample is not None:
+                        sample = self._with_references(sample)
                         self.on_sample(sample)
                         self.published += 1
                         if self._scenario_over():
@@ -366,15 +383,17 @@ class RigRunner:
         timers = self._timers()
         first = True
         while not self._stop.is_set():
-            self._boundary()
             if first:
                 sample, first = s.current_sample(), False
             else:
+                self._apply_inputs()
                 k = self.k
                 sample = s.advance(k)
                 p.mark_done(k)
                 p.period_done(k)
+                self._scenario_update()
             if sample is not None:
+                sample = self._with_references(sample)
                 gate.open()
                 self.on_sample(sample)
                 self.published += 1

@@ -1,0 +1,93 @@
+"""Scenario YAML loading and the references/controller switch it prescribes (no ROS)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from drillsim_ros.model.units import rpm_to_rad_s
+from drillsim_ros.runtime import Scenario, ScenarioError
+
+SHORT = Path(__file__).resolve().parent / "data" / "scenario_short.yaml"
+
+
+def test_load_short_scenario_and_state_at():
+    s = Scenario.load(str(SHORT))
+    assert s.name == "test_short" and s.duration_s == pytest.approx(3.5)
+    assert s.sim_parameters == {"model": "hysteretic", "beta1": 0.14}
+    assert [p.name for p in s.phases] == ["off", "on", "harder"]
+    st = s.state_at(0.0)
+    assert (st.phase_index, st.phase_name, st.controller_on) == (0, "off", False)
+    assert st.speed_reference_rad_s == pytest.approx(rpm_to_rad_s(120.0)) and st.wob_reference_n == 245e3
+    assert st.rock_strength_factor == 1.0
+    assert s.state_at(0.999).phase_index == 0 and s.state_at(1.0).phase_name == "on"
+    assert s.state_at(1.5).controller_on and s.state_at(1.5).speed_reference_rad_s == pytest.approx(
+        rpm_to_rad_s(120.0))
+    # phase 3: linear ramp 120 -> 130 RPM over 0.5 s, WOB step to 200 kN, rock factor step
+    mid = s.state_at(2.25)
+    assert mid.speed_reference_rad_s == pytest.approx(rpm_to_rad_s(125.0), rel=1e-12)
+    assert mid.wob_reference_n == 200e3 and mid.rock_strength_factor == 1.5
+    assert s.state_at(2.5).speed_reference_rad_s == pytest.approx(rpm_to_rad_s(130.0))
+    assert s.state_at(99.0).phase_index == 2           # after the end: the last phase
+
+
+def test_references_and_rock_factor_carry_over(tmp_path):
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump({
+        "initial": {"speed_rpm": 100.0, "wob_kn": 100.0},
+        "sim_parameters": {"rock_strength_factor": 2.0},
+        "phases": [{"duration_s": 1.0, "speed_rpm": 60.0}, {"duration_s": 2.0, "wob_kn": 50.0,
+                                                            "wob_ramp_s": 2.0}]}))
+    s = Scenario.load(str(p))
+    assert s.name == "s" and s.phases[0].controller_on is True       # defaults
+    st = s.state_at(2.0)
+    assert st.speed_reference_rad_s == pytest.approx(rpm_to_rad_s(60.0))   # carried over
+    assert st.wob_reference_n == pytest.approx(75e3)                       # half-way down the ramp
+    assert st.rock_strength_factor == 2.0
+
+
+@pytest.mark.parametrize(("doc", "needle"), [
+    ({"phases": [{"duration_s": 1.0}]}, "initial"),
+    ({"initial": {"speed_rpm": 1.0, "wob_kn": 1.0}, "phases": []}, "phases"),
+    ({"initial": {"speed_rpm": 1.0, "wob_kn": 1.0}, "phases": [{"duration_s": 0.0}]}, "duration_s"),
+    ({"initial": {"speed_rpm": 1.0, "wob_kn": 1.0}, "phases": [{"duration_s": 1.0, "speed_rpm": "x"}]},
+     "speed_rpm"),
+    ({"initial": {"speed_rpm": 1.0, "wob_kn": 1.0}, "phases": [{"duration_s": 1.0, "bogus": 1}]}, "bogus"),
+    ({"initial": {"speed_rpm": 1.0, "wob_kn": 1.0}, "phases": [{"duration_s": 1.0,
+                                                                "controller_on": "yes"}]}, "controller_on"),
+    ({"initial": {"speed_rpm": 1.0, "wob_kn": 1.0}, "phases": [{"duration_s": 1.0,
+                                                                "rock_strength_factor": -1}]}, "rock"),
+    ({"initial": {"speed_rpm": math.nan, "wob_kn": 1.0}, "phases": [{"duration_s": 1.0}]}, "speed_rpm"),
+    ({"nme": "typo", "initial": {"speed_rpm": 1.0, "wob_kn": 1.0}, "phases": [{"duration_s": 1.0}]}, "nme"),
+])
+def test_invalid_scenarios_are_refused_with_the_reason(tmp_path, doc, needle):
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ScenarioError, match=needle):
+        Scenario.load(str(p))
+
+
+def test_missing_scenario_names_the_known_ones():
+    with pytest.raises(ScenarioError, match="cannot read scenario"):
+        Scenario.load("no_such_scenario_xyz")
+    with pytest.raises(ScenarioError):
+        Scenario.load("")
+    p = Path("/nonexistent/dir/x.yaml")
+    with pytest.raises(ScenarioError, match=r"x\.yaml"):
+        Scenario.load(str(p))
+
+
+def test_shipped_scenarios_load():
+    """Every scenario installed with the package (config/scenarios/, written by the controllers'
+    helper) loads; skipped while there are none."""
+    from drillsim_ros.model.config import config_dir
+
+    files = sorted((config_dir() / "scenarios").glob("*.yaml"))
+    if not files:
+        pytest.skip("no config/scenarios/*.yaml yet")
+    for f in files:
+        s = Scenario.load(f.stem)
+        assert s.duration_s > 0 and s.phases
