@@ -167,3 +167,15 @@ def test_lab_rig_config_is_shipped_and_runs_stably_at_the_paper_step():
     sim.advance(8000)
     assert sim.ok.all()
     assert sim.severity()[0] > 0.5  # stick-slip, as on the record (SS 1.18 on 37-41 s)
+
+
+def test_stick_phases_count_durations_and_torque_change():
+    from drillsim_ros.diagnosis.rig_id import stick_phases
+
+    t = np.arange(0.0, 1.0, 1e-3)
+    w = np.where((t % 0.25) < 0.05, 0.0, 10.0)  # 4 sticks of 50 ms (the first starts the record)
+    torque = np.where(w == 0.0, 2.0 - 4.0 * (t % 0.25), 1.0)  # falls 0.196 N m over each stick
+    s = stick_phases(t, w, torque)
+    assert s["stick_phases"] == 3  # a phase touching the record's start is not a full phase
+    assert s["stick_median_s"] == pytest.approx(0.049, abs=1e-6)
+    assert s["stick_torque_change_nm"] == pytest.approx(-0.196, abs=1e-6)

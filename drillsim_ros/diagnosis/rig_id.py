@@ -70,9 +70,9 @@ from drillsim_ros.model.analysis import severity, stick_slip_frequency
 from drillsim_ros.model.config import LumpedRigConfig, TopDriveConfig
 from drillsim_ros.model.laws import PAPER, BitRockLaw, HystereticLaw, ReversibleLaw
 
-__all__ = ["IdentifiedRig", "SimRun", "calibrate_rig_laws", "fit_rig_laws", "identify_rig",
-           "live_check", "plot_rig_validation", "prepare", "rig_report_section", "simulate_rig",
-           "validate_rig"]
+__all__ = ["IdentifiedRig", "SimRun", "calibrate_rig_laws", "fit_rig_laws", "identify_drive",
+           "identify_rig", "live_check", "plot_rig_validation", "prepare", "rig_report_section",
+           "simulate_rig", "stick_phases", "validate_rig"]
 
 MIN_R2 = 0.7            # held-out R^2 of the bit-torque equation needed to call the rig identified
 MIN_GAIN_2DOF = 0.05    # relative held-out RMSE reduction a second DOF must bring
@@ -94,6 +94,7 @@ class RigData:
     omega_top: np.ndarray
     omega_bit: np.ndarray
     accel_bit: np.ndarray
+    accel_top: np.ndarray
     twist: np.ndarray        # integral of (w_top - w_bit) [rad], arbitrary start
     torque: np.ndarray
     wob: np.ndarray
@@ -129,6 +130,7 @@ def prepare(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_rad_s
         raise ValueError(f"record too short for identification ({t.size} samples)")
     wt, wb, tq, wob = (savgol_filter(a, win, 3) for a in arrays)
     ab = savgol_filter(arrays[1], win, 3, deriv=1, delta=dt0)
+    at = savgol_filter(arrays[0], win, 3, deriv=1, delta=dt0)
     twist = np.concatenate(([0.0], np.cumsum(0.5 * (wt[1:] + wt[:-1] - wb[1:] - wb[:-1])) * dt0))
     step = max(1, round(1.0 / (rate_hz * dt0)))
     sl = slice(0, None, step)
@@ -136,7 +138,7 @@ def prepare(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_rad_s
     n = t[sl].size
     per = max(1, round(window_s / dt))
     window = np.minimum(np.arange(n) // per, max(0, n // per - 1))  # last partial window merged
-    return RigData(t[sl], wt[sl], wb[sl], ab[sl], twist[sl] - twist[sl].mean(), tq[sl], wob[sl],
+    return RigData(t[sl], wt[sl], wb[sl], ab[sl], at[sl], twist[sl] - twist[sl].mean(), tq[sl], wob[sl],
                    window, dt, win)
 
 
@@ -237,6 +239,30 @@ def _initial_2dof(one: dict[str, float]) -> list[np.ndarray]:
         k2 = k * (1.0 + 1.0 / stiff)  # series stiffness = k
         starts.append(np.log([share * j, k1, c, k2, c]))
     return starts
+
+
+def identify_drive(d: RigData, k: float, c: float) -> dict[str, Any]:
+    """How the motor speed answers the string torque (evidence only; not used by the simulation).
+
+    A PI speed loop on a motor of inertia J_m acts as a spring (K_i) and a dashpot (K_p) between
+    the motor and its setpoint: J_m w_m' = K_i int(W - w_m) + K_p (W - w_m) - T_string, with the
+    setpoint W taken as each window's mean motor speed and T_string = k twist + c (w_m - w_bit)
+    from the identified 1-DOF rig. Least squares with one offset per window.
+    """
+    nw = d.n_windows
+    rows = np.arange(d.time_s.size)
+    ts = k * d.twist + c * (d.omega_top - d.omega_bit)
+    cnt = np.bincount(d.window, minlength=nw).astype(float)
+    err = (np.bincount(d.window, d.omega_top, minlength=nw) / cnt)[d.window] - d.omega_top
+    phi = np.cumsum(err) * d.dt
+    x = _demean(np.column_stack([-d.accel_top, phi, err]), d.window, nw, rows)
+    y = _demean(ts, d.window, nw, rows)
+    sol = np.linalg.lstsq(x, y, rcond=None)[0]
+    r = y - x @ sol
+    return {"J_motor_kg_m2": float(sol[0]), "ki_nm_rad": float(sol[1]), "kp_nm_s_rad": float(sol[2]),
+            "r2": float(1.0 - np.sum(r**2) / np.sum(y**2)),
+            "note": "PI speed loop = spring K_i + dashpot K_p to the setpoint; the kernel's top drive "
+                    "is kinematic (ignores the string torque), so this compliance is not simulated"}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -380,6 +406,8 @@ def identify_rig(time_s: np.ndarray, surface_speed_rad_s: np.ndarray, bit_speed_
         why = phys or (f"no lumped model explains the record: best held-out R^2 {sel['heldout_r2']:.3f} "
                        f"< {MIN_R2} ({sel['n_dof']} DOF, held-out RMSE {sel['heldout_rmse_nm']:.3g} N m)")
         return IdentifiedRig(False, why, sel["n_dof"], params, fit, None, cands)
+    if sel["n_dof"] == 1:
+        fit["drive"] = identify_drive(d, f.params["k"], f.params["c"])
     laws = fit_rig_laws(d)
     wob_ref = float(np.mean(wob_n))
     op = (float(np.mean(surface_speed_rad_s)), wob_ref)
@@ -628,6 +656,21 @@ def speed_metrics(t: np.ndarray, w: np.ndarray, omega_ref: float, w_meas: np.nda
     return m
 
 
+def stick_phases(t: np.ndarray, w: np.ndarray, torque: np.ndarray | None = None) -> dict[str, Any]:
+    """Stick phases (|w| < STICK_SPEED_RAD_S): count, median duration [s] and median torque change
+    over a phase [N m] (end minus start), the record's signature ("short sticks, flat torque")."""
+    stick = np.abs(w) < STICK_SPEED_RAD_S
+    edges = np.diff(np.concatenate(([0], stick.astype(np.int8), [0])))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]  # [start, end)
+    keep = (starts > 0) & (ends < w.size) & (ends - starts >= 2)
+    starts, ends = starts[keep], ends[keep]
+    dur = float(np.median(t[ends - 1] - t[starts])) if starts.size else None
+    out: dict[str, Any] = {"stick_phases": int(starts.size), "stick_median_s": dur}
+    if torque is not None and starts.size:
+        out["stick_torque_change_nm"] = float(np.median(torque[ends - 1] - torque[starts]))
+    return out
+
+
 def validate_rig(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s: np.ndarray,
                  surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray, wob_n: np.ndarray,
                  *, bit_torque_nm: np.ndarray | None = None,
@@ -669,11 +712,13 @@ def validate_rig(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s: np.n
                 if blk is not None:
                     blk["bit_torque_mean_nm"] = float(np.mean(run.bit_torque_nm[m]))
                     blk["bit_torque_rmse_lp_nm"] = float(np.sqrt(np.mean(e[m] ** 2)))
-    if bit_torque_nm is not None:
-        tm = np.asarray(bit_torque_nm, float)
-        res["measured"]["bit_torque_mean_nm"] = float(np.mean(tm[keep]))
-        if "measured" in res["window_37_41"]:
-            res["window_37_41"]["measured"]["bit_torque_mean_nm"] = float(np.mean(tm[win]))
+                    blk.update(stick_phases(t[m], w[m], run.bit_torque_nm[m]))
+    tm = None if bit_torque_nm is None else np.asarray(bit_torque_nm, float)
+    for blk, m in ((res["measured"], keep), (res["window_37_41"].get("measured"), win)):
+        if blk is not None:
+            blk.update(stick_phases(t[m], wm[m], None if tm is None else tm[m]))
+            if tm is not None:
+                blk["bit_torque_mean_nm"] = float(np.mean(tm[m]))
     good = [k for k in laws if "bit_speed_rmse_lp_rad_s" in res[k]]
     res["law_choice"] = ("law with the lower low-passed bit-speed RMSE over the record: "
                          + ", ".join(f"{k} {res[k]['bit_speed_rmse_lp_rad_s']:.3g} rad/s" for k in good))
@@ -711,6 +756,11 @@ def rig_report_section(rig: IdentifiedRig, figure: str | None = None) -> str:
             L.append(f"| {c['n_dof']} DOF | {c['heldout_rmse_nm']:.4g} | {c['heldout_r2']:.3f} | "
                      + ", ".join(f"{x:.3g}" for x in c["heldout_rmse_nm_per_fold"]) + f" | {c['physical']} |")
         L += [""]
+    drv = rig.fit.get("drive")
+    if drv:
+        L += [f"- Motor drive (evidence, not simulated): J_m = {drv['J_motor_kg_m2']:.3g} kg m², "
+              f"K_i = {drv['ki_nm_rad']:.3g} N m/rad, K_p = {drv['kp_nm_s_rad']:.3g} N m s/rad "
+              f"(R² {drv['r2']:.3f}); {drv['note']}.", ""]
     for name, law in rig.laws.items():
         p = ", ".join(f"{k} = {v:.4g}" for k, v in law.params().items())
         L.append(f"- {name} law ({law.name}, speed in RPM, b0 in N m at {law.wob_ref_n:.0f} N WOB): {p}")
@@ -721,7 +771,8 @@ def rig_report_section(rig: IdentifiedRig, figure: str | None = None) -> str:
                   f"the measured motor speed, measured WOB; first {v['warmup_s']:g} s discarded. "
                   f"Metric: {v['metric']}.", ""]
         keys = ["stick_slip_hz", "ss", "stick_fraction", "slip_peak_rad_s", "bit_speed_mean_rad_s",
-                "bit_speed_rmse_lp_rad_s", "bit_speed_corr", "bit_torque_mean_nm", "bit_torque_rmse_lp_nm"]
+                "bit_speed_rmse_lp_rad_s", "bit_speed_corr", "bit_torque_mean_nm", "bit_torque_rmse_lp_nm",
+                "stick_median_s", "stick_torque_change_nm"]
         for title, block in (("whole record", v), ("window 37–41 s (Lobo et al. 2020 calibration window)",
                                                   v.get("window_37_41", {}))):
             if not block:
