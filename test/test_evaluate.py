@@ -108,8 +108,10 @@ def test_evaluate_refuses_bad_input(tmp_path, args, needle):
 
 
 # -- whole runs over real DDS -------------------------------------------------------------------------
-def _evaluate(out: Path, scenario: Path, *controllers: str, timeout_s: float = 600.0) -> tuple[int, dict]:
-    cmd = [sys.executable, "-m", "drillsim_ros", "evaluate", "--scenario", str(scenario), "--out", str(out)]
+def _evaluate(out: Path, scenario: Path, *controllers: str, timeout_s: float = 600.0,
+              extra: tuple[str, ...] = ()) -> tuple[int, dict]:
+    cmd = [sys.executable, "-m", "drillsim_ros", "evaluate", "--scenario", str(scenario), "--out", str(out),
+           *extra]
     for c in controllers:
         cmd += ["--controller", c]
     r = subprocess.run(cmd, cwd=REPO, env=exe_env(), capture_output=True, text=True, timeout=timeout_s)
@@ -247,3 +249,18 @@ def test_ctrl_c_stops_everything_and_writes_partial_results(tmp_path):
     card = json.loads((out / "scorecard.json").read_text())
     assert not card["runs"][0]["ok"] and "interrupted" in card["runs"][0]["error"]
     assert wait_for(lambda: _procs_mentioning(str(tmp_path)) == [], 5.0), _procs_mentioning(str(tmp_path))
+
+
+def test_speed_and_wob_controllers_together(tmp_path):
+    """--with adds a WOB controller to the run: the sim waits for both topics (no timeouts) and the
+    WOB it answers acts in the controller-on phase only (torque is linear in WOB, Sec. 4)."""
+    scn = tmp_path / "tiny.yaml"
+    text = SHORT.format(name="tiny", params="{model: reversible}")
+    scn.write_text(text.replace("duration_s: 20.0", "duration_s: 8.0").replace("duration_s: 60.0",
+                                                                               "duration_s: 8.0"))
+    code, card = _evaluate(tmp_path / "out", scn, "python -m drillsim_ros ztorque", timeout_s=300,
+                           extra=["--with", f"{USER} --wob-only --wob-kn 122.5"])
+    run = card["runs"][0]
+    assert code == 0 and run["ok"] and run["lockstep_timeouts"] == 0, run
+    off, on = run["phases"]
+    assert on["mean_bit_torque_nm"] < 0.65 * off["mean_bit_torque_nm"]   # 122.5 kN vs 245 kN

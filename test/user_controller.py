@@ -5,6 +5,7 @@ Subscribes /top_drive/torque, answers every message with one /top_drive/speed_se
 speed = 120 RPM - highpass(torque) / Z (a bare impedance-matching law, Z = 465 N m s/rad).
 
     python test/user_controller.py [--crash-after N] [--pidfile FILE] [--ignore-sigint]
+    python test/user_controller.py --wob-only --wob-kn 150   # a WOB controller: /wob_setpoint [N]
 """
 
 import argparse
@@ -24,9 +25,11 @@ A = 1.0 / (1.0 + 2.0 * math.pi * 0.03 * DT)  # first-order high-pass at 0.03 Hz
 
 
 class UserController(Node):
-    def __init__(self, crash_after: int) -> None:
-        super().__init__("user_controller")
-        self.pub = self.create_publisher(Float64, "/top_drive/speed_setpoint", 10)
+    def __init__(self, crash_after: int, wob_n: float | None) -> None:
+        super().__init__("user_wob_controller" if wob_n is not None else "user_controller")
+        self.wob_n = wob_n
+        topic = "/wob_setpoint" if wob_n is not None else "/top_drive/speed_setpoint"
+        self.pub = self.create_publisher(Float64, topic, 10)
         self.create_subscription(Float64, "/top_drive/torque", self.on_torque, 10)
         self.crash_after = crash_after
         self.n = 0
@@ -34,6 +37,9 @@ class UserController(Node):
         self.y = 0.0
 
     def on_torque(self, msg: Float64) -> None:
+        if self.wob_n is not None:
+            self.pub.publish(Float64(data=self.wob_n))
+            return
         x = msg.data
         if self.x_prev is None:
             self.x_prev = x
@@ -49,6 +55,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--crash-after", type=int, default=0)
     ap.add_argument("--pidfile", default="")
+    ap.add_argument("--wob-only", action="store_true", help="answer with a constant WOB setpoint instead")
+    ap.add_argument("--wob-kn", type=float, default=245.0)
     ap.add_argument("--ignore-sigint", action="store_true", help="a stubborn controller (SIGINT ignored)")
     args = ap.parse_args()
     if args.pidfile:
@@ -57,7 +65,7 @@ def main() -> int:
     rclpy.init()
     if args.ignore_sigint:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    node = UserController(args.crash_after)
+    node = UserController(args.crash_after, args.wob_kn * 1e3 if args.wob_only else None)
     try:
         rclpy.spin(node)
     except KeyboardInterrupt:

@@ -36,6 +36,9 @@ def _parser() -> argparse.ArgumentParser:
                "program means this interpreter. Scenarios: config/scenarios/*.yaml or a path.")
     p.add_argument("--controller", action="append", required=True, metavar="CMD",
                    help="controller command line (repeat for a comparison)")
+    p.add_argument("--with", dest="companions", action="append", default=[], metavar="CMD",
+                   help="an extra process in every run, e.g. a WOB controller beside each speed "
+                        "controller (repeatable; it must keep running until the scenario ends)")
     p.add_argument("--scenario", default="paper_rig", help="scenario name or YAML path (default paper_rig)")
     p.add_argument("--out", required=True, type=Path, help="output directory (created)")
     p.add_argument("--json", type=Path, default=None,
@@ -71,7 +74,8 @@ class _Terminated(KeyboardInterrupt):
 
 def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_path: Path | None = None,
                    timeout_s: float | None = None, sim_params: list[str] = (),  # type: ignore[assignment]
-                   domain_id: int | None = None, figures: bool = True) -> tuple[dict[str, Any], int]:
+                   domain_id: int | None = None, figures: bool = True,
+                   companions: list[str] = ()) -> tuple[dict[str, Any], int]:  # type: ignore[assignment]
     """Run, score and report; returns (scorecard dict, exit code). ValueError on bad input."""
     from ..runtime.scenario import Scenario
     from .data import AnalysisError, load_run
@@ -80,6 +84,7 @@ def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_pat
 
     scn = Scenario.load(scenario)  # ScenarioError(ValueError) with the reason
     argvs = [parse_command(c) for c in controllers]
+    extra = [parse_command(c) for c in companions]
     for sp in sim_params:
         if ":=" not in sp:
             raise ValueError(f"--sim-param {sp!r}: expected NAME:=VALUE")
@@ -105,11 +110,14 @@ def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_pat
             sim_argv += ["-p", sp]
         entry: dict[str, Any] = {"controller": cmd, "ok": False, "error": None, "lockstep_timeouts": None,
                                  "wall_s": None, "mcap": str(mcap), "phases": [], "domain_id": dom,
+                                 "with": list(companions),
                                  "logs": {"sim": f"{name}.sim.log",
-                                          **{f"controller{k + 1}": f"{name}.ctl{k + 1}.log" for k in [0]}}}
+                                          **{f"controller{k + 1}": f"{name}.ctl{k + 1}.log"
+                                             for k in range(1 + len(extra))}}}
         card["runs"].append(entry)
         try:
-            oc = run_scenario_processes(sim_argv, [argv], out / name, domain_id=dom, timeout_s=limit)
+            oc = run_scenario_processes(sim_argv, [argv, *extra], out / name, domain_id=dom,
+                                        timeout_s=limit)
         except KeyboardInterrupt:
             entry["error"] = "interrupted (Ctrl-C / SIGTERM); all processes stopped"
             code = 130
@@ -158,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         card, code = run_evaluation(args.controller, args.scenario, args.out, json_path=args.json,
                                     timeout_s=args.timeout_s, sim_params=args.sim_param,
-                                    domain_id=args.domain_id, figures=not args.no_figures)
+                                    domain_id=args.domain_id, figures=not args.no_figures,
+                                    companions=args.companions)
     except (ValueError, OSError) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)
         return 2

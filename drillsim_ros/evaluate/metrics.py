@@ -17,7 +17,8 @@ Definitions (SI; samples are the sim's state messages, one per control period, a
 - ``top_speed_excursion_rad_s`` = max |Omega_top - Omega_ref| (Omega_ref = the sim's
   ``top_drive/speed_reference``); ``control_effort_rms_rad_s`` = RMS(Omega_top - Omega_ref): how
   much the scheme moves the top drive away from the driller's reference.
-- ``mean_bit_speed_rad_s``, ``mean_top_speed_rad_s``; ``mean_surface_power_kw`` = mean(Omega_top T_surf).
+- ``mean_bit_speed_rad_s``, ``mean_top_speed_rad_s``, ``mean_bit_torque_nm``; ``mean_surface_power_kw`` =
+  mean(Omega_top T_surf).
 """
 
 from __future__ import annotations
@@ -85,7 +86,8 @@ def _f(x: float) -> float | None:
 
 
 def phase_metrics(seg: Segment, time_s: np.ndarray, bit_speed_rad_s: np.ndarray, top_speed_rad_s: np.ndarray,
-                  surface_torque_nm: np.ndarray, speed_reference_rad_s: np.ndarray | None = None) -> dict:
+                  surface_torque_nm: np.ndarray, speed_reference_rad_s: np.ndarray | None = None,
+                  bit_torque_nm: np.ndarray | None = None) -> dict:
     """The scorecard entry of one phase (see the module docstring); arrays of shape (n,) over the
     whole run, the phase's samples are selected here. Numbers that cannot be computed are None."""
     t = np.asarray(time_s, float)
@@ -95,7 +97,7 @@ def phase_metrics(seg: Segment, time_s: np.ndarray, bit_speed_rad_s: np.ndarray,
     keys = ("ss", "ss_window_s", "stick_fraction", "time_to_suppress_s", "peak_surface_torque_nm",
             "rms_surface_torque_nm", "surface_torque_std_nm", "top_speed_excursion_rad_s",
             "control_effort_rms_rad_s", "mean_bit_speed_rad_s", "mean_top_speed_rad_s",
-            "mean_surface_power_kw")
+            "mean_bit_torque_nm", "mean_surface_power_kw")
     out.update(dict.fromkeys(keys))
     out.update(seg.extra)
     if out["samples"] < 2:
@@ -119,4 +121,6 @@ def phase_metrics(seg: Segment, time_s: np.ndarray, bit_speed_rad_s: np.ndarray,
                control_effort_rms_rad_s=float(np.sqrt(np.mean(dev**2))),
                mean_bit_speed_rad_s=float(np.mean(w)), mean_top_speed_rad_s=float(np.mean(om)),
                mean_surface_power_kw=float(np.mean(om * tq)) / 1e3)
+    if bit_torque_nm is not None:
+        out["mean_bit_torque_nm"] = float(np.mean(bit_torque_nm[sel]))
     return out

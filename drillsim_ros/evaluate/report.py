@@ -15,7 +15,8 @@ __all__ = ["score", "write_comparison_figure", "write_figure", "write_markdown"]
 def score(run: RunData) -> list[dict[str, Any]]:
     """Per-phase scorecard entries of a recording (metrics.phase_metrics for each data.segments)."""
     return [phase_metrics(seg, run.time_s, run.bit_speed_rad_s, run.top_speed_rad_s,
-                          run.surface_torque_nm, run.speed_reference_rad_s) for seg in segments(run)]
+                          run.surface_torque_nm, run.speed_reference_rad_s, run.bit_torque_nm)
+            for seg in segments(run)]
 
 
 def _shade(ax, run: RunData) -> None:
