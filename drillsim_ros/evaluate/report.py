@@ -69,9 +69,11 @@ def write_comparison_figure(runs: list[tuple[str, RunData]], path: Path) -> Path
 
     n = len(runs)
     fig, axs = plt.subplots(n + 1, 1, figsize=(10, 2.0 * n + 2.5), sharex=True, constrained_layout=True)
-    for ax, (label, run) in zip(axs[:-1], runs):
-        ax.plot(run.time_s, run.bit_speed_rad_s, lw=0.6)
-        ax.plot(run.time_s, run.top_speed_rad_s, lw=0.7)
+    for k, (ax, (label, run)) in enumerate(zip(axs[:-1], runs)):
+        ax.plot(run.time_s, run.bit_speed_rad_s, lw=0.6, label="bit")
+        ax.plot(run.time_s, run.top_speed_rad_s, lw=0.7, label="top drive")
+        if k == 0:
+            ax.legend(loc="upper right", fontsize=7, ncol=2)
         ax.set_ylabel("[rad/s]")
         ax.set_title(label, fontsize=9, loc="left")
         _shade(ax, run)

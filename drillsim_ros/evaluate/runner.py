@@ -176,7 +176,8 @@ def run_scenario_processes(sim_argv: list[str], controllers: list[list[str]], lo
                          f"scenario ended: {_tail(c.log)}")
                 break
             if time.monotonic() - t0 > timeout_s:
-                error = f"wall-time limit of {timeout_s:g} s reached before the scenario ended"
+                error = (f"wall-time limit of {timeout_s:g} s reached before the scenario ended; sim: "
+                         f"{_tail(sim.log, 1)}")
                 break
             time.sleep(poll_s)
     except KeyboardInterrupt:
