@@ -58,7 +58,13 @@ def test_two_dof_rom_frequencies_solve_the_2x2_eigenproblem():
     w2 = np.sort(np.roots([a, b, c]).real)
     np.testing.assert_allclose(rom.stiffness, w2, rtol=1e-10)
     assert np.sum(rom.rigid_load**2) == pytest.approx(j1 + j2)  # sum r_i^2 = 1^T M 1
-    assert rom.damping_note == "" or "non-proportional" in rom.damping_note
+    # proportional dashpots (C = alpha K) are modal: d_i = alpha omega_i^2 exactly, nothing dropped
+    alpha = 4e-3
+    prop = build_rom(LumpedRigConfig((j1, j2), (k1, k2), (alpha * k1, alpha * k2)))
+    np.testing.assert_allclose(prop.damping, alpha * w2, rtol=1e-10)
+    assert prop.damping_note == ""
+    # non-proportional dashpots: the dropped coupling is stated
+    assert "non-proportional" in build_rom(LumpedRigConfig((j1, j2), (k1, k2), (0.1, 0.0))).damping_note
 
 
 def test_lumped_yaml_round_trip_with_law_and_operating_point(tmp_path: Path):

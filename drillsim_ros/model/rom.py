@@ -85,8 +85,8 @@ def build_lumped_rom(cfg: LumpedRigConfig) -> ReducedOrderModel:
     d = np.diag(modal_c).copy()
     off = modal_c - np.diag(d)
     note = ""
-    if cfg.n_dof > 1:
-        rel = float(np.max(np.abs(off)) / max(float(np.max(np.abs(d))), 1e-300))
+    rel = float(np.max(np.abs(off)) / max(float(np.max(np.abs(d))), 1e-300)) if cfg.n_dof > 1 else 0.0
+    if rel > 1e-9:
         note = (f"non-proportional damping: off-diagonal modal damping dropped "
                 f"(max |off-diagonal| / max diagonal = {rel:.3g})")
     ones = np.ones(cfg.n_dof)
