@@ -213,3 +213,17 @@ def test_context_refuses_wrong_arrays():
     ctx = kernel.Context(*roms, 5e-4, q, q.copy(), s, status, st)
     with pytest.raises(ValueError):
         ctx.advance(10, 7, 0.2, 5.0, None, 1, 1)  # unknown scheme
+
+
+def test_batch_independent_for_larger_roms():
+    """m = 60: the reset's bit speed and every step are per-point sums, so a point in a batch of 9
+    (AVX-512 tile with compaction) and alone (4-lane vector) run bit-identically."""
+    rom = build_rom(CFG, 60)
+    batch = Simulator(rom, HystereticLaw(), n_points=9)
+    batch.reset(rpm_to_rad_s(np.linspace(50, 160, 9)), 200e3)
+    batch.advance(1000)
+    one = Simulator(rom, HystereticLaw())
+    one.reset(rpm_to_rad_s(160.0), 200e3)
+    one.advance(1000)
+    np.testing.assert_array_equal(one.s[0], batch.s[8])
+    np.testing.assert_array_equal(one.q[0], batch.q[8])

@@ -155,7 +155,9 @@ class Simulator:
         s[:, kernel.S_OMEGA_TOP] = om
         s[:, kernel.S_OMEGA_SET] = om
         s[:, kernel.S_WOB] = wob
-        s[:, kernel.S_BIT_SPEED] = om + self.v[idx] @ self.rom.phi_bit  # ~0 (truncation)
+        # ~0 (truncation); a per-row sum, not BLAS gemv, whose rounding depends on P: a point's
+        # trajectory must not depend on the batch it is in
+        s[:, kernel.S_BIT_SPEED] = om + np.sum(self.v[idx] * self.rom.phi_bit, axis=-1)
         self.s[idx] = s
         self.status[idx] = kernel.STATUS_OK
         self.reset_stats(points)
