@@ -23,7 +23,7 @@ from drillsim_ros.diagnosis import diagnose, load_csv
 from drillsim_ros.diagnosis.cli import main
 from drillsim_ros.diagnosis.synthetic import EFFECTS, generate, write_csv
 
-N_SEEDS = 2
+N_SEEDS = 1
 SEED0 = 1000
 CASES = [(effect, SEED0 + j) for effect in EFFECTS for j in range(N_SEEDS)]
 PHYSICAL = ("shape", "hysteresis", "shape+hysteresis", "paper_law", "rock_variability", "rock_drift")

@@ -179,3 +179,30 @@ def test_csv_with_huge_values_loads_refused(tmp_path) -> None:
     p.write_text("time_s,bit_speed_rad_s,bit_torque_nm\n" + rows)
     with pytest.raises(DiagnosisInputError, match="not a physical"):
         load_csv(p)
+
+
+def test_decision_reproducible_across_thread_counts(tmp_path) -> None:
+    """Same input, different BLAS/numba thread counts (separate processes): same causes, parameters
+    to 3 significant digits and the same p-values (issue 10 item 6)."""
+    import os
+    import subprocess
+    import sys
+
+    syn = generate(1001, "hysteresis")
+    p = _csv(tmp_path, syn.record)
+    outs = []
+    for threads in ("1", "2"):
+        env = dict(os.environ, OPENBLAS_NUM_THREADS=threads, OMP_NUM_THREADS=threads,
+                   NUMBA_NUM_THREADS=threads)
+        out = tmp_path / f"d{threads}.json"
+        subprocess.run([sys.executable, "-m", "drillsim_ros", "diagnose", str(p), "--json", str(out),
+                        "--no-simulation"], env=env, check=True, capture_output=True, timeout=600)
+        outs.append(json.loads(out.read_text()))
+    a, b = outs
+    assert a["causes"] == b["causes"]
+    for fa, fb in zip(a["findings"], b["findings"]):
+        assert fa["statistic"]["p_value"] == fb["statistic"]["p_value"]
+        for k, v in fa["params"].items():
+            if isinstance(v, float):
+                assert f"{v:.3g}" == f"{fb['params'][k]:.3g}", (k, v, fb["params"][k])
+    assert [r["p_value"] for r in a["rejected"]] == [r["p_value"] for r in b["rejected"]]

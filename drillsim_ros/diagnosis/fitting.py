@@ -170,6 +170,7 @@ class Data:
     seg_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_segs,) centre times [s]
     cycle_seg0: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # (k,) first segment
     a_plain: np.ndarray | None = None  # cache: smoothed stick torque (the lag-free A)
+    stride_mask: np.ndarray | None = None  # every (W // 2)-th fitted sample: the training rows
 
     def slip_idx(self) -> np.ndarray:
         return np.nonzero(self.slip)[0]
@@ -267,6 +268,10 @@ def prepare(
         why,
         np.asarray(seg_t),
     )
+    stride = max(1, seg.window // 2)
+    sm = np.zeros(idx.size, dtype=bool)
+    sm[np.nonzero(fitm)[0][::stride]] = True
+    d.stride_mask = sm
     c0 = np.full(d.n_cycles, -1, dtype=np.int64)
     has = segid >= 0
     cs, first = np.unique(cyc[has], return_index=True)
@@ -573,25 +578,25 @@ def fit_model(
     parent: Fit | None = None,
     max_nfev: int = 200,
     tight: bool = True,
+    jac: np.ndarray | None = None,
 ) -> Fit:
-    """Least-squares fit of ``spec`` on the ``mask`` samples (Eq. 11/12/13 + measurement model)."""
+    """Least-squares fit of ``spec`` on the ``mask`` samples (Eq. 11/12/13 + measurement model).
+
+    ``jac``: a fixed Jacobian for the training rows (fold refits from the full fit's optimum: a
+    frozen-Jacobian Gauss-Newton, see ``jacobian``/``train_rows_of``)."""
     if x0 is None:
         x0 = initial_x(spec, d, mask, parent)
     lo, hi = spec.bounds(d)
     x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
     # the smoothed residuals are correlated over ~W samples: every (W // 2)-th one carries the
     # information at a fraction of the cost (b0 and the scores still use every sample)
-    sub = mask.copy()
-    stride = max(1, d.window // 2)
-    if stride > 1:
-        keep = np.zeros_like(mask)
-        keep[np.nonzero(mask)[0][::stride]] = True
-        sub = keep
+    sub = mask & d.stride_mask if d.stride_mask is not None else mask
     rows = Rows.of(sub, d)
     try:
         res = least_squares(
             lambda x: residuals(spec, x, d, rows),
             x0,
+            jac=(lambda x: jac) if jac is not None else "2-point",
             bounds=(lo, hi),
             method="trf",
             x_scale=1.0,
@@ -616,6 +621,32 @@ def fit_model(
         r = (d.T - A - b0 * B)[mask]
     hits, bad = _bound_hits(spec, x, d)
     return Fit(spec, x, p, b0, b0s, float(np.sqrt(np.mean(r * r))), int(mask.sum()), ok, hits, bad)
+
+
+def training_rows(d: Data, mask: np.ndarray) -> Rows:
+    """The residual rows ``fit_model`` uses for ``mask`` (the strided samples)."""
+    return Rows.of(mask & d.stride_mask if d.stride_mask is not None else mask, d)
+
+
+def jacobian(spec: ModelSpec, x: np.ndarray, d: Data, rows: Rows) -> np.ndarray:
+    """Forward-difference Jacobian of ``residuals`` on ``rows``, shape (n_rows, n_params)."""
+    _, hi = spec.bounds(d)
+    r0 = residuals(spec, x, d, rows)
+    J = np.empty((r0.size, x.size))
+    for k in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[k]))
+        xk = x.copy()
+        xk[k] = x[k] + h if x[k] + h <= hi[k] else x[k] - h
+        J[:, k] = (residuals(spec, xk, d, rows) - r0) / (xk[k] - x[k])
+    return J
+
+
+def restrict_jacobian(J: np.ndarray, full: Rows, sub: Rows) -> np.ndarray:
+    """Rows of ``J`` (computed on ``full``) that belong to ``sub`` (samples, then peak rows)."""
+    ns = full.idx.size
+    keep = np.concatenate([np.isin(full.idx, sub.idx), np.isin(full.cycles, sub.cycles)])
+    assert keep.size == J.shape[0] and ns <= J.shape[0]
+    return J[keep]
 
 
 def heldout_errors(f: Fit, d: Data, test_cycles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -159,8 +159,8 @@ def _evidence(cause: str, sel: Selection, d: Data, base_resid: np.ndarray) -> st
     return (
         f"the rock strength b0 changes over time (coefficient of variation {v['b0_cv']:.3g} of b0(t) after "
         f"removing estimation noise; range {v['b0_min']:.4g}-{v['b0_max']:.4g} N m at 245 kN over "
-        f"{v['segments']} segments): b0 from the neighbouring segments in time predicts a held-out "
-        "segment better than one b0 for the record"
+        f"{v['segments']} segments of half a slip phase): a held-out segment's own b0, estimated on half of "
+        "its samples, predicts the other half better than one b0 for the record (plot: b0_over_time.png)"
     )
 
 

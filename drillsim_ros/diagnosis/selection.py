@@ -24,13 +24,24 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import wilcoxon
 
-from .fitting import CAUSES, LAG_KINDS, Data, Fit, ModelSpec, fit_model, heldout_errors
+from .fitting import (
+    CAUSES,
+    LAG_KINDS,
+    Data,
+    Fit,
+    ModelSpec,
+    fit_model,
+    heldout_errors,
+    jacobian,
+    restrict_jacobian,
+    training_rows,
+)
 
 __all__ = ["ALPHA", "Evaluation", "Selection", "evaluate_models", "select_causes"]
 
 ALPHA = 0.01
 N_FOLDS = 5
-FOLD_MAX_NFEV = 6  # fold refits start at the full fit's optimum: a few Gauss-Newton steps
+FOLD_MAX_NFEV = 10  # fold refits start at the full fit's optimum: frozen-Jacobian Gauss-Newton steps
 
 
 @dataclass
@@ -80,11 +91,14 @@ class Evaluator:
         d = self.d
         parent = self.parent_of(spec)
         full = fit_model(spec, d, d.fit, parent=parent.fit if parent else None)
+        full_rows = training_rows(d, d.fit)
+        J = jacobian(spec, full.x, d, full_rows)
         sse = np.zeros(d.n_cycles)
         cnt = np.zeros(d.n_cycles)
         for test in self.folds:
             train = d.fit & ~np.isin(d.cycle, test)
-            f = fit_model(spec, d, train, x0=full.x, max_nfev=FOLD_MAX_NFEV, tight=False)
+            Jt = restrict_jacobian(J, full_rows, training_rows(d, train))
+            f = fit_model(spec, d, train, x0=full.x, max_nfev=FOLD_MAX_NFEV, tight=False, jac=Jt)
             s, c = heldout_errors(f, d, test)
             sse += s
             cnt += c
@@ -264,7 +278,8 @@ def select_causes(
             rivals = [r for r in ("hysteresis", "sensor_lag", "shape") if r in chosen and r != c]
             if rivals and compare(c, base, solo).gain_pct > 0:
                 reasons.append(
-                    f"on its own it improves the baseline, but {', '.join(rivals)} explains the same "
+                    f"on its own it improves the baseline, but {' and '.join(rivals)} "
+                    f"{'explains' if len(rivals) == 1 else 'explain'} the same "
                     f"misfit better ({solo.heldout_rmse_nm:.4g} vs {final.heldout_rmse_nm:.4g} N m held out)"
                 )
         if is_marginal(cm.p_value, a_eff):

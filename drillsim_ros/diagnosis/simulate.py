@@ -17,7 +17,9 @@ finding) torque lag/delay as the record, then the same metrics are computed on b
   divided by the measured mean absolute deviation;
 - ``torque_curve``: RMS difference of the median torque per speed bin (10 quantile bins of the
   measured slip speeds) and acceleration branch, divided by 10 % of the measured torque range
-  (the torque-speed relation the simulated bit actually goes through, loops included).
+  (the torque-speed relation the simulated bit actually goes through, loops included);
+- ``loop_width``: mean accelerating minus decelerating median torque over those bins (the
+  hysteresis-like loop, whatever draws it), error divided by max(|measured|, 2 % of the range).
 
 Score (lower = closer) = sqrt(mean of e_k^2) over the metrics with
 e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, breakaway_torque_nm;
@@ -75,13 +77,15 @@ S2_GRID = (0.75, 0.9, 1.0, 1.12, 1.3)
 SW_GRID = (0.75, 0.9, 1.0, 1.12, 1.3)
 S0_GRID = (0.9, 0.95, 1.0, 1.05, 1.1)
 METRICS = ("stick_slip_hz", "ss", "stick_fraction", "slip_peak_speed_ratio", "breakaway_torque_nm",
-           "period_cv", "bit_speed_w1", "torque_curve")
+           "period_cv", "bit_speed_w1", "torque_curve", "loop_width")
 SCORE_DEFINITION = (
     "sqrt(mean of e_k^2) over the metrics: e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, "
     "breakaway_torque_nm; (sf - sf_meas)/max(sf_meas, 0.05) for stick_fraction; (cv - cv_meas)/0.05 for "
     "period_cv; bit_speed_w1 = Wasserstein-1 distance of the bit-speed distributions / measured mean "
     "absolute deviation; torque_curve = RMS difference of the median torque per speed bin and acceleration "
-    "branch (slip samples) / (10 % of the measured torque range); no simulated stick-slip: e = 1 for every "
+    "branch (slip samples) / (10 % of the measured torque range); loop_width = mean accelerating - "
+    "decelerating median torque, error / max(|measured|, 2 % of the range); no simulated stick-slip: e = 1 "
+    "for every "
     "stick-slip metric. Simulated channels "
     "pass the record's measurement chain first. Lower = closer to the record."
 )
@@ -204,6 +208,12 @@ def torque_curve(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, ed
     return out
 
 
+def loop_width(curve: np.ndarray) -> float:
+    """Mean (accelerating - decelerating) median torque over the speed bins both branches cover [N m]."""
+    d = curve[0] - curve[1]
+    return float(np.nanmean(d)) if np.isfinite(d).any() else float("nan")
+
+
 def _w1(a: np.ndarray, b: np.ndarray) -> float:
     qs = np.linspace(0.005, 0.995, 199)
     return float(np.mean(np.abs(np.quantile(a, qs) - np.quantile(b, qs))))
@@ -231,6 +241,9 @@ def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray,
         dd = curve_sim - curve_meas
         e["torque_curve"] = (float(np.sqrt(np.nanmean(dd * dd))) / (0.1 * torque_range)
                              if np.isfinite(dd).any() else 1.0)
+        ls, lm = loop_width(curve_sim), loop_width(curve_meas)
+        e["loop_width"] = ((ls - lm) / max(abs(lm), 0.02 * torque_range)
+                           if np.isfinite(ls) and np.isfinite(lm) else 1.0)
     v = np.asarray(list(e.values()), float)
     return float(np.sqrt(np.mean(v * v))), {k: float(x) for k, x in e.items()}
 
@@ -355,6 +368,7 @@ def calibrate_and_score(
     trange = float(np.quantile(T, 0.99) - np.quantile(T, 0.01))
     curve_full = torque_curve(rec.bit_speed_rad_s, T, dt, oref, edges, guard)
     curve_cal = torque_curve(rec.bit_speed_rad_s[:ncal], T[:ncal], dt, oref, edges, guard)
+    meas_full["loop_width"] = loop_width(curve_full)
     meas_cal = dynamics_metrics(rec.bit_speed_rad_s[:ncal], rec.bit_torque_nm[:ncal], dt, oref, guard)
     runs_: dict[str, ModelRun] = {}
     traces: dict[str, np.ndarray] = {"measured": rec.bit_speed_rad_s}
@@ -400,6 +414,7 @@ def calibrate_and_score(
                          curve_full, trange)
         m["bit_speed_w1"] = errs.get("bit_speed_w1")
         m["torque_curve"] = errs.get("torque_curve")
+        m["loop_width"] = loop_width(torque_curve(wm, Tm, dt, oref, edges, guard))
         runs_[name] = ModelRun(claw, fac, m, sc, errs, grid, wm)
         traces[name] = wm
     return meas_full, runs_, SimTraces(rec.time_s - rec.time_s[0], traces)
