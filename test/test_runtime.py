@@ -259,3 +259,99 @@ def test_float64_from_cdr_both_byte_orders_and_fallback():
     assert math.isnan(float64_from_cdr(float64_cdr(math.nan)))
     assert float64_from_cdr(b"\x00\x03\x00\x00" + struct.pack("<d", 1.0)) is None  # other layout
     assert float64_from_cdr(b"\x00\x01\x00") is None
+
+
+# -- issue 8 / 9 (runtime side) -----------------------------------------------------------------
+def test_pacer_long_period_is_not_a_backlog():
+    """1 Hz publishing (2000-step periods) and real_time_factor 0.001: a whole period is computed
+    when due without dropping anything (the old pacer measured the lag from the period start and
+    dropped ~all of it: RTF 0.25 at 1 Hz)."""
+    for rtf, k in ((1.0, 2000), (0.001, 20)):
+        clk = FakeClock()
+        p = Pacer(DT, rtf, max_catchup_s=0.1, clock=clk)
+        p.start()
+        for _ in range(5):
+            clk.t = p.deadline(p.steps + k) + 1e-4     # the loop wakes when the period is due
+            n = p.due_steps(limit=k)
+            assert n == k
+            p.mark_done(n)
+            assert not p.period_done(k)
+        assert p.catchup_drops == 0 and p.stats().rtf_total == pytest.approx(rtf, rel=1e-3)
+    clk = FakeClock()                                  # a real stall is still capped
+    p = Pacer(DT, 1.0, max_catchup_s=0.1, clock=clk)
+    p.start()
+    clk.t += 2.0 + 1.0
+    p.due_steps(limit=2000)
+    assert p.catchup_drops == 1 and p.dropped_wall_s == pytest.approx(1.9, abs=1e-6)
+
+
+def test_overruns_absorbed_by_the_pacer_are_not_warnings(string_cfg):
+    s = make_session(string_cfg)
+    r = RigRunner(s, Pacer(DT, 1.0), 1, lambda _: None)
+    r._win_overruns = 50                               # late periods, caught up, no drop
+    snap = r.snapshot()
+    assert snap.level == 0 and snap.values["overruns_window"] == "50"
+
+
+def test_severity_uses_the_mean_top_drive_speed(string_cfg):
+    """A speed-modulating controller: SS divides by the mean top-drive speed over the window,
+    (offline: analysis.severity with the top-speed array) not by the latest setpoint."""
+    s = make_session(string_cfg, ss_window_s=5.0)
+    sim = Simulator(build_rom(string_cfg), make_law("hysteretic"), top_drive=string_cfg.top_drive)
+    sim.reset(rpm_to_rad_s(120), 245e3)
+    bits, tops = [], []
+    for i in range(1000):                              # 10 s at 100 Hz, setpoint square wave 110/140 RPM
+        sp = rpm_to_rad_s(110.0 if (i // 50) % 2 else 140.0)
+        s.submit_speed(sp)
+        s.take_pending()
+        sample = s.advance(20)
+        sim.set_setpoints(omega_set_rad_s=sp)
+        tr = sim.advance(20, record_every=1)
+        bits.append(tr.bit_speed_rad_s[:, 0])
+        tops.append(tr.top_speed_rad_s[:, 0])
+    w, om = np.concatenate(bits)[-10000:], np.concatenate(tops)[-10000:]
+    assert sample.severity == pytest.approx(float(severity(w, om)), rel=2e-3)  # trapezoid mean per chunk
+    assert float(severity(w, om)) == pytest.approx((w.max() - w.min()) / (2 * om.mean()), rel=1e-12)
+    assert float(severity(w, om)) != pytest.approx(float(severity(w, s.speed_setpoint_rad_s)), rel=0.02)
+
+
+def test_reconfigure_clamps_active_setpoints_and_a_bad_change_never_stops_the_loop(string_cfg):
+    s = make_session(string_cfg)
+    s.submit_speed(20.0)
+    s.take_pending()
+    notes = s.reconfigure(max_speed_setpoint_rad_s=15.0, max_wob_n=200e3)
+    assert s.speed_setpoint_rad_s == 15.0 and s.wob_setpoint_n == 200e3 and len(notes) == 2
+    assert s.sim.s[0, 4] == 15.0                       # kernel S_OMEGA_SET
+    logs, samples = [], []
+    r = RigRunner(s, Pacer(DT, 0.0), 20, samples.append, on_log=lambda lvl, t: logs.append((lvl, t)))
+    r.start()
+    r.call_soon(lambda: s.reconfigure(min_speed_setpoint_rad_s=20.0, max_speed_setpoint_rad_s=10.0))
+    time.sleep(0.3)
+    n = len(samples)
+    time.sleep(0.2)
+    assert r.running and len(samples) > n               # still stepping
+    r.stop()
+    assert any(lvl == "error" and "not applied" in t for lvl, t in logs)
+
+
+def test_runner_scenario_controller_off_uses_references_and_ends(string_cfg, tmp_path):
+    from drillsim_ros.runtime import Scenario
+
+    scn = Scenario.from_mapping({"name": "t", "initial": {"speed_rpm": 120.0, "wob_kn": 245.0}, "phases": [
+        {"name": "off", "duration_s": 0.5, "controller_on": False},
+        {"name": "on", "duration_s": 0.5, "controller_on": True, "rock_strength_factor": 2.0}]})
+    s = make_session(string_cfg)
+    events, samples = [], []
+    r = RigRunner(s, Pacer(DT, 0.0), 20, samples.append, scenario=scn, on_event=events.append,
+                  connected=lambda: {"speed": True, "wob": False})
+    s.submit_speed(15.0)                               # ignored while the controller is off
+    r.start()
+    deadline = time.monotonic() + 20
+    while r.running and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert r.finished and not r.running
+    assert [e["event"] for e in events] == ["start", "phase", "phase", "end"]
+    assert events[2]["sim_time_s"] == 0.5 and events[-1]["sim_time_s"] == 1.0
+    assert samples[-1].steps == 2000 and s.sim.rock_factor[0] == 2.0
+    top = np.array([x.top_speed_rad_s for x in samples])
+    assert np.all(top == rpm_to_rad_s(120.0))          # the queued 15 rad/s never acted

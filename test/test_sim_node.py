@@ -60,9 +60,9 @@ class Probe:
         self.lock = threading.Lock()
         self.data: dict[str, list] = {t: [] for t in topics}
         self.diag: list[dict] = []
-        types = {"/joint_states": JointState, "/clock": Clock}
-        self.subs = [self.node.create_subscription(types.get(t, Float64), t, self._cb(t), STATE)
-                     for t in topics]
+        def typ(t: str) -> type:
+            return JointState if t.endswith("/joint_states") else Clock if t.endswith("/clock") else Float64
+        self.subs = [self.node.create_subscription(typ(t), t, self._cb(t), STATE) for t in topics]
         self.subs.append(self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10))
         self.pub_speed = self.node.create_publisher(Float64, "/top_drive/speed_setpoint", LATCHED)
         self.pub_wob = self.node.create_publisher(Float64, "/wob_setpoint", LATCHED)
@@ -359,7 +359,12 @@ def test_params_file_namespace_and_runtime_parameter(start_exe, ctx):
 
 @pytest.mark.parametrize(("args", "code"), [(["--help"], 0), (["--bogus"], 2),
                                             (["--ros-args", "-p", "model:=nope"], 2),
-                                            (["--ros-args", "-p", "max_wob_n:=-5.0"], 2)])
+                                            (["--ros-args", "-p", "max_wob_n:=-5.0"], 2),
+                                            (["--ros-args", "-p", "record:="], 2),        # issue 8.7
+                                            (["--ros-args", "-p", "foo"], 2),
+                                            (["--ros-args", "--params-file", "/nonexistent.yaml"], 2),
+                                            (["--ros-args", "-p", "scenario:=no_such_scenario"], 2),
+                                            (["--ros-args", "-p", "record:=/nonexistent/dir/x.mcap"], 2)])
 def test_cli_exit_codes(args, code):
     import subprocess
     import sys
@@ -370,7 +375,7 @@ def test_cli_exit_codes(args, code):
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == code, p.stdout + p.stderr
     if code == 2:
-        assert "sim:" in p.stderr
+        assert "sim:" in p.stderr and "Traceback" not in p.stderr, p.stderr
 
 
 def test_numerical_blow_up_reported_and_reset(start_exe, make_probe, tmp_path):
@@ -402,4 +407,176 @@ def test_numerical_blow_up_reported_and_reset(start_exe, make_probe, tmp_path):
     assert np.all(np.abs(vel[gaps + 1, 1]) < 0.1 * OMEGA_PAPER)
     assert np.ptp(vel[gaps + 1, 1]) < 1e-9
     assert np.all(np.abs(vel[:, 1]) < 1e4)                          # below the runaway limit
+    assert proc.poll() is None
+
+
+# -- issue 8 -----------------------------------------------------------------------------------
+def _set_params(node, ex, service: str, **values) -> list:
+    """One SetParameters call (non-atomic, as ros2 param set does) -> results."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    cli = node.create_client(SetParameters, service)
+    assert cli.wait_for_service(timeout_sec=20.0)
+    req = SetParameters.Request(parameters=[ParameterMsg(name=k, value=ParameterValue(
+        type=ParameterType.PARAMETER_DOUBLE, double_value=float(v))) for k, v in values.items()])
+    fut = cli.call_async(req)
+    end = time.monotonic() + 20
+    while not fut.done() and time.monotonic() < end:
+        time.sleep(0.02)                     # the probe's thread spins the executor
+    node.destroy_client(cli)
+    return fut.result().results
+
+
+def test_inconsistent_limits_rejected_and_lowered_limits_clamp(start_exe, make_probe):
+    """8.1: min > max in ONE call (and in two calls) is refused as a whole state, the node keeps
+    stepping; 8.6: lowering max_speed below the active setpoint clamps it and says so."""
+    probe = make_probe("/joint_states")
+    proc = start_exe("sim", "--ros-args", "-p", "real_time_factor:=5.0")
+    assert wait_for(lambda: probe.sim_time() >= 0.0, 60.0), Path(proc.log_path).read_text()
+    res = _set_params(probe.node, probe.ex, "/drillsim/set_parameters",
+                      min_speed_setpoint_rad_s=20.0, max_speed_setpoint_rad_s=10.0)
+    assert [r.successful for r in res] == [True, False] and "min_speed" in res[1].reason
+    res = _set_params(probe.node, probe.ex, "/drillsim/set_parameters", max_speed_setpoint_rad_s=15.0)
+    assert not res[0].successful                           # min is 20 now: refused, combined state
+    res = _set_params(probe.node, probe.ex, "/drillsim/set_parameters", min_speed_setpoint_rad_s=0.0,
+                      max_speed_setpoint_rad_s=10.0)        # below the active 4 pi = 12.57 rad/s
+    assert all(r.successful for r in res)
+    t0 = probe.sim_time()
+    assert wait_for(lambda: probe.sim_time() > t0 + 3.0, 20.0), "stepping stopped"
+    assert wait_for(lambda: probe.diag and probe.diag[-1]["speed_setpoint_rad_s"] == "10", 10.0), \
+        probe.diag[-1:]
+    _, vel, _, _ = probe.joints()
+    assert vel[-1, 0] < OMEGA_PAPER - 1.0                  # the top drive follows the clamped setpoint
+    assert proc.poll() is None
+    assert "clamped to 10 rad/s" in Path(proc.log_path).read_text()
+
+
+def test_long_publish_period_and_slow_real_time_factor_keep_real_time(start_exe, make_probe):
+    """8.2: publish_rate_hz 1 and real_time_factor 0.05 keep the schedule (no catch-up drops);
+    the old pacer dropped most of each long period (RTF 0.25 at 1 Hz, 0.0345 at 0.05)."""
+    probe = make_probe("/a/joint_states", "/b/joint_states")
+    a = start_exe("sim", "--ros-args", "-r", "__ns:=/a", "-p", "publish_rate_hz:=1.0")
+    b = start_exe("sim", "--ros-args", "-r", "__ns:=/b", "-p", "real_time_factor:=0.05")
+    got = {}
+
+    def stamps(topic):
+        return [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in probe.data[topic]]
+    assert wait_for(lambda: len(stamps("/a/joint_states")) >= 2 and len(stamps("/b/joint_states")) >= 2,
+                    60.0), Path(a.log_path).read_text() + Path(b.log_path).read_text()
+    for topic in ("/a/joint_states", "/b/joint_states"):
+        got[topic] = (time.monotonic(), stamps(topic)[-1])
+    time.sleep(6.0)
+    for topic, rtf in (("/a/joint_states", 1.0), ("/b/joint_states", 0.05)):
+        w0, s0 = got[topic]
+        s1 = stamps(topic)[-1]
+        achieved = (s1 - s0) / (time.monotonic() - w0)
+        period = 1.0 if rtf == 1.0 else 0.01
+        assert achieved == pytest.approx(rtf, abs=1.5 * period / 6.0 + 0.02 * rtf), (topic, achieved)
+    for proc in (a, b):
+        assert stop_and_wait(proc, signal.SIGINT) == 0
+        log = Path(proc.log_path).read_text()
+        assert "catch-up drops 0" in log, log
+
+
+def test_second_node_named_drillsim_is_refused(start_exe, make_probe):
+    """8.8: a second sim on the same domain and namespace exits 2 with the reason."""
+    probe = make_probe("/joint_states")
+    first = start_exe("sim")
+    assert wait_for(lambda: probe.sim_time() >= 0.0, 60.0), Path(first.log_path).read_text()
+    second = start_exe("sim")
+    assert second.wait(60) == 2
+    assert "already running" in Path(second.log_path).read_text()
+    assert first.poll() is None
+
+
+def test_record_path_checked_at_start(start_exe, make_probe, tmp_path):
+    """8.4: an existing directory gets a timestamped file inside it; an existing finished recording
+    is not overwritten without record_overwrite (exit 2, file untouched)."""
+    probe = make_probe("/joint_states")
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    proc = start_exe("sim", "--ros-args", "-p", f"record:={runs}", "-p", "real_time_factor:=10.0")
+    assert wait_for(lambda: probe.sim_time() > 1.0, 60.0), Path(proc.log_path).read_text()
+    assert stop_and_wait(proc, signal.SIGINT) == 0
+    files = sorted(runs.glob("drillsim_*.mcap"))
+    assert len(files) == 1 and not (tmp_path / "runs.part").exists()
+    before = files[0].read_bytes()
+    again = start_exe("sim", "--ros-args", "-p", f"record:={files[0]}")
+    assert again.wait(60) == 2
+    assert "record" in Path(again.log_path).read_text() and files[0].read_bytes() == before
+
+
+def test_recording_failure_is_reported_at_once_and_exit_is_nonzero(tmp_path):
+    """8.3: with a 300 KB file-size limit the recording fails after a few seconds; diagnostics say
+    ERROR with the reason while the sim keeps running, and the exit code is 1."""
+    import resource
+    import subprocess
+    import sys
+
+    from conftest import REPO, exe_env
+
+    bag = tmp_path / "big.mcap"
+    log = tmp_path / "sim.log"
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+    ctx = Context()
+    rclpy.init(context=ctx)
+    probe = Probe(ctx, ("/joint_states",))
+    try:
+        with open(log, "wb") as fh:
+            proc = subprocess.Popen([sys.executable, "-m", "drillsim_ros", "sim", "--ros-args", "-p",
+                                     "publish_rate_hz:=2000.0", "-p", f"record:={bag}", "-p",
+                                     "real_time_factor:=4.0"], cwd=REPO, env=exe_env(), stdout=fh,
+                                    stderr=subprocess.STDOUT, preexec_fn=limit)
+            try:
+                assert wait_for(lambda: any(d["level"] == 2 and "recording" in d["message"]
+                                            for d in probe.diag), 60.0), log.read_text()
+                d = next(d for d in probe.diag if d["level"] == 2)
+                assert d["recording_error"] and int(d["recording_messages_lost"]) >= 0
+                t0 = probe.sim_time()
+                assert wait_for(lambda: probe.sim_time() > t0 + 2.0, 10.0)   # still stepping
+                assert proc.poll() is None
+                proc.send_signal(signal.SIGINT)
+                assert proc.wait(30) == 1
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+        text = log.read_text()
+        assert "recording failed" in text and "Traceback" not in text
+    finally:
+        probe.close()
+        rclpy.shutdown(context=ctx)
+
+
+def test_bad_setpoint_flood_is_cheap(start_exe, make_probe):
+    """8.5: 5000 bad setpoints/s: each is counted, but the callback neither wakes the stepping
+    thread nor forces diagnostics per message (forced diagnostics <= 1/s; the old node forced one
+    every 0.1 s during a flood), and the sim keeps stepping."""
+    probe = make_probe("/joint_states")
+    proc = start_exe("sim", "--ros-args", "-p", "diagnostics_period_s:=5.0")
+    assert wait_for(lambda: probe.sim_time() >= 0.0 and probe.pub_speed.get_subscription_count() > 0,
+                    60.0), Path(proc.log_path).read_text()
+    pub = probe.node.create_publisher(Float64, "/top_drive/speed_setpoint", 10)
+    assert wait_for(lambda: pub.get_subscription_count() > 0, 10.0)
+    n_diag0 = len(probe.diag)
+    sim0 = probe.sim_time()
+    t0, sent = time.monotonic(), 0
+    bad = Float64(data=math.nan)
+    while time.monotonic() - t0 < 4.0:
+        for _ in range(50):
+            pub.publish(bad)
+        sent += 50
+        time.sleep(0.01)
+    time.sleep(1.0)
+    diag = probe.diag[n_diag0:]
+    assert len(diag) <= 4 + 2, [d["sim_time_s"] for d in diag]         # <= 1/s forced + 1 per 5 s
+    assert probe.sim_time() - sim0 > 3.0                                # kept stepping (RTF ~ 1)
+    # a depth-10 publisher drops what a loaded machine cannot deliver; what arrives is counted
+    assert wait_for(lambda: probe.diag and int(probe.diag[-1]["rejected_inputs"]) >= 0.2 * sent, 10.0), \
+        (sent, probe.diag[-1]["rejected_inputs"])
+    log = Path(proc.log_path).read_text()
+    assert 2 <= log.count("rejected since the last note") <= 7
     assert proc.poll() is None

@@ -3,6 +3,7 @@ through the recording API: path checked at start, errors visible at once) and it
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 from ..runtime.cdr import CdrTemplate
@@ -43,15 +44,22 @@ def _zero_padding(data: bytes, msg, deserialize) -> bytes:
     """Zero every byte whose value does not matter (CDR alignment padding, which rmw leaves
     uninitialised): the published and recorded bytes are then reproducible run to run."""
     buf = bytearray(data)
-    for i in range(len(buf)):
-        if buf[i]:
-            old, buf[i] = buf[i], 0
-            try:
-                same = deserialize(bytes(buf), type(msg)) == msg
-            except Exception:  # e.g. a zeroed length or encapsulation byte
-                same = False
-            if not same:
-                buf[i] = old
+    saved = os.dup(2)   # the C deserializer prints to stderr when a zeroed byte was a length
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            for i in range(len(buf)):
+                if buf[i]:
+                    old, buf[i] = buf[i], 0
+                    try:
+                        same = deserialize(bytes(buf), type(msg)) == msg
+                    except Exception:  # e.g. a zeroed length or encapsulation byte
+                        same = False
+                    if not same:
+                        buf[i] = old
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
     return bytes(buf)
 
 
