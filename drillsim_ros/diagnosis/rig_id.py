@@ -557,17 +557,23 @@ def simulate_rig(cfg: LumpedRigConfig, law: BitRockLaw, time_s: np.ndarray,
 def calibrate_rig_laws(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s: np.ndarray,
                        surface_speed_rad_s: np.ndarray, bit_speed_rad_s: np.ndarray, wob_n: np.ndarray,
                        *, holdout_s: tuple[float, float] | None = ANCHOR_WINDOW_S, max_evals: int = 40,
+                       max_span_s: float = 60.0,
                        dt: float = DT_SIM_S) -> tuple[dict[str, BitRockLaw], dict[str, Any]]:
     """Refine each law at the dynamics level: Nelder-Mead on the low-passed bit-speed RMSE of the
     simulation under the measured motor speed, on the record minus ``holdout_s`` (and the warm-up).
 
     Parameters: log b0, log b2, log b3 (+ beta1, log beta2 for a hysteretic law); the static fit is
-    the start. Returns the refined laws and per law {start, end objective, evaluations}.
+    the start. Only the first ``max_span_s`` of the record are simulated (cost: one simulation of
+    that span per evaluation). Returns the refined laws and per law {start, end objective, evaluations}.
     """
     from scipy.optimize import minimize
 
     t = np.asarray(time_s, float)
-    wm = np.asarray(bit_speed_rad_s, float)
+    span = t <= t[0] + max_span_s
+    t = t[span]
+    wm = np.asarray(bit_speed_rad_s, float)[span]
+    surface_speed_rad_s = np.asarray(surface_speed_rad_s, float)[span]
+    wob_n = np.asarray(wob_n, float)[span]
     train = t >= t[0] + WARMUP_S
     if holdout_s is not None:
         train &= ~((t >= holdout_s[0] - 1.0) & (t <= holdout_s[1]))  # 1 s of settling before it
@@ -607,7 +613,8 @@ def calibrate_rig_laws(cfg: LumpedRigConfig, laws: dict[str, BitRockLaw], time_s
         info[name] = {"objective": "RMSE of the 10-Hz low-passed simulated vs measured bit speed [rad/s] "
                                    "on the record without the hold-out window",
                       "static_fit": c0, "calibrated": float(min(r.fun, c0)), "evaluations": int(r.nfev),
-                      "holdout_s": list(holdout_s) if holdout_s else None}
+                      "holdout_s": list(holdout_s) if holdout_s else None,
+                      "span_s": float(t[-1] - t[0])}
     return out, info
 
 
