@@ -26,28 +26,43 @@ Identification (equation error on the bit torque, :func:`identify_rig`):
   model's held-out R^2 >= ``MIN_R2`` (R^2 about each window's mean: offsets earn nothing), and a
   validation simulation that stays finite and sticks-and-slips.
 
+Laws (:func:`fit_rig_laws`): Eq. 11 (baseline) and Eq. 11 + Eq. 13 hysteresis (extended; free
+Eq. 12 exponents are not pinned by the slip samples of this kind of record), fitted statically to
+the measured slip torque (paper units: speed RPM; ``wob_ref_n`` = the record's mean WOB, so b0 is
+N m at that WOB). With ``calibrate`` (:func:`calibrate_rig_laws`) both are refined at the dynamics
+level: Nelder-Mead on the low-passed bit-speed RMSE of the simulation, 37-41 s held out.
+
 Validation (:func:`validate_rig`) runs the identified rig in the project's one kernel
 (``Simulator``) with the top drive following the (smoothed) measured motor speed exactly
 (``TopDriveConfig(time_constant_s=0, max_acceleration_rad_s2=1e7)``, a setpoint per sample) and
-the measured WOB, once with a fitted Eq. 11 law (baseline) and once with a fitted Eq. 12 + 13 law
-(extended), and compares simulated with measured bit speed: pointwise RMSE of the 10-Hz low-passed
-bit speed (the cut-off of the rig authors' calibration script), stick-slip frequency, SS, stick
-fraction, mean slip peak, over the record after a warm-up and on the authors' calibration window
-37-41 s. The laws are fitted on the measured torque vs bit speed (and acceleration) of the slip
-samples (static fit, b0 linear).
+the measured WOB, per law, and compares simulated with measured bit speed: RMSE of the 10-Hz
+low-passed bit speed (the cut-off of the rig authors' calibration script), correlation,
+stick-slip frequency, SS, stick fraction, mean slip peak, stick-phase duration and torque change,
+mean torque, over the record after ``WARMUP_S`` and on the authors' calibration window 37-41 s.
+Caveat: the measured motor speed carries the cycle (the drive answers the string torque,
+:func:`identify_drive`), so under it the simulated stick-slip frequency is largely imposed.
+:func:`live_check` runs the config as the sim node does (constant setpoint, the config's top
+drive). The config's law is the lowest-RMSE law among those that also stick-slip live.
 
 Functions for the diagnosis report (helper DIAG):
-- ``identify_rig(time_s, surface_speed_rad_s, bit_speed_rad_s, bit_torque_nm, wob_n, validate=True)
-  -> IdentifiedRig`` (``ok, reason, n_dof, params, fit, config, candidates, laws, validation``;
-  ``to_yaml(path)`` writes a config ``python -m drillsim_ros sim -p string_config:=...`` loads);
-- ``fit_rig_laws(...) -> {"baseline": ReversibleLaw, "extended": HystereticLaw}``;
+- ``identify_rig(time_s, surface_speed_rad_s, bit_speed_rad_s, bit_torque_nm, wob_n,
+  validate=True, calibrate=False) -> IdentifiedRig`` (``ok, reason, n_dof, params, fit, config,
+  candidates, laws, validation, traces``; ``to_yaml(path)`` writes a config that
+  ``python -m drillsim_ros sim --ros-args -p string_config:=...`` loads). ``validation`` holds, per
+  law name (``baseline``, ``extended``; with calibrate also ``*_static``), the metrics above,
+  ``measured``, ``window_37_41`` and ``live``. Cost on the 59-s lab record: ~5 s without
+  calibration, ~80 s with it on a loaded 2-core machine (``max_evals``, ``max_span_s`` bound it);
+- ``fit_rig_laws(prepare(...)) -> {"baseline": ReversibleLaw, "extended": HystereticLaw}``;
 - ``simulate_rig(cfg, law, time_s, surface_speed_rad_s, wob_n) -> SimRun`` (bit speed, bit torque,
-  top speed at the record's samples, shape (n,); ``ok``);
-- ``validate_rig(cfg, laws, time_s, surface_speed_rad_s, bit_speed_rad_s, wob_n) -> dict``;
-- ``rig_report_section(rig) -> str`` (markdown) and ``plot_rig_validation(rig, path)`` (PNG:
-  simulated vs measured bit speed, baseline and extended, on the 37-41 s window and a zoom).
-``python -m drillsim_ros.diagnosis.rig_id CSV --out config/ufrj_lab_rig.yaml`` regenerates the
-lab-rig config from the record.
+  top speed at the record's samples, shape (n,); ``ok``) - use it to simulate any law (e.g. the
+  diagnosis' own fitted laws) on the identified rig under the measured inputs;
+- ``validate_rig(cfg, laws, time_s, surface_speed_rad_s, bit_speed_rad_s, wob_n,
+  bit_torque_nm=None) -> (metrics, traces)``;
+- ``rig_report_section(rig, figure=None) -> str`` (markdown) and ``plot_rig_validation(rig, path)``
+  (PNG: simulated vs measured bit speed per law, 37-41 s and a 1-s zoom).
+``python -m drillsim_ros.diagnosis.rig_id CSV --name ufrj_lab_rig --out config/ufrj_lab_rig.yaml
+--figure docs/lab-rig/validation.png --report docs/lab-rig/identified_rig.md`` regenerates the
+lab-rig config (with calibration; ``--no-calibrate`` skips it).
 """
 
 from __future__ import annotations
