@@ -198,21 +198,24 @@ def cli_split(repeats: int = 3) -> None:
     import subprocess
     import tempfile
 
-    def once(extra: list[str]) -> tuple[float, dict[str, float]]:
+    def once(extra: list[str]) -> tuple[float, dict[str, float], dict[str, float]]:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             p = subprocess.run([sys.executable, "-m", "drillsim_ros", "stability_map", *SMALL_JOB, *extra,
                                 "--out", tmp], capture_output=True, text=True, check=True)
             wall = time.perf_counter() - t0
-        line = p.stderr.splitlines()[-1]  # "wall: startup X s, compute Y s, csv+json Z s, png W s"
-        parts = {k: float(v) for k, v in re.findall(r"(\w[\w+]*) ([0-9.]+) s", line)}
-        return wall, parts
+        # "wall: startup X s, compute Y s, csv+json Z s, png W s; cpu (...): startup ..., png W s"
+        wall_part, cpu_part = p.stderr.splitlines()[-1].split(";", 1)
+        num = r"(\w[\w+]*) ([0-9.]+) s"
+        return wall, {k: float(v) for k, v in re.findall(num, wall_part)}, \
+            {k: float(v) for k, v in re.findall(num, cpu_part)}
 
-    def show(label: str, wall: float, parts: dict[str, float]) -> None:
+    def show(label: str, wall: float, parts: dict[str, float], cpu: dict[str, float]) -> None:
         inner = parts["compute"] + parts["csv+json"] + parts["png"]
         print(f"  {label:26s}: total {wall:5.2f} s = startup {wall - inner:4.2f} s (interpreter, imports, "
               f"validation, ROM) + compute {parts['compute']:4.2f} s + csv+json {parts['csv+json']:4.2f} s "
-              f"+ png {parts['png']:4.2f} s")
+              f"+ png {parts['png']:4.2f} s; CPU startup {cpu['startup']:4.2f} s, compute "
+              f"{cpu['compute']:4.2f} s (both cores), png {cpu['png']:4.2f} s")
 
     show("first run (with PNG)", *once([]))
     for extra, label in (([], "warm, with PNG"), (["--no-png"], "warm, --no-png")):
@@ -320,21 +323,27 @@ def memory(spec: SweepSpec) -> None:
 
 def full_maps(out: Path | None) -> float:
     rpm, wob, _, _ = paper_points()
-    total = 0.0
+    total = total_cpu = 0.0
     for name, model, beta1 in (("reversible", "reversible", 0.0), ("hysteretic_14", "hysteretic", 0.14),
                                ("hysteretic_56", "hysteretic", 0.56)):
         spec = SweepSpec(model=model, beta1=beta1, sim_time_s=150.0, settle_time_s=100.0)
         print(f"  {name:14s} ... ", end="", flush=True)
+        c0 = time.process_time()
         m = run_map(spec, rpm, wob)
+        cpu = time.process_time() - c0
         total += m.wall_s
-        print(f"wall {m.wall_s:6.1f} s, {m.wall_s / m.point_steps * 1e9:6.1f} ns/point-step wall, "
+        total_cpu += cpu
+        print(f"wall {m.wall_s:6.1f} s, CPU {cpu:6.1f} s, {m.wall_s / m.point_steps * 1e9:6.1f} "
+              f"ns/point-step wall, {cpu / m.point_steps * 1e9:5.1f} CPU, "
               f"{m.executor} x{m.workers}; failed {int(m.failed.sum())}, unsettled {int(m.unsettled.sum())}, "
               f"stable {int(np.sum(m.ss < 0.5))}/{m.n_points}; {load()}")
         if out is not None:
             from drillsim_ros.sweep.output import write_all
 
             write_all(m, out / name)
-    print(f"  three paper maps: {total:.1f} s wall in all")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"  three paper maps: {total:.1f} s wall in all, CPU {total_cpu:.1f} s "
+          f"(= {total_cpu / cores:.1f} s on {cores} idle cores)")
     return total
 
 

@@ -26,6 +26,7 @@ __all__ = ["RPM_MAX", "RPM_MIN", "WOB_MAX_KN", "build_parser", "main"]
 RPM_MIN = 1.0      # below 1 RPM SS (normalised by the surface speed) is not a meaningful measure
 RPM_MAX = 1000.0   # far beyond any top drive (rigs turn <= ~250 RPM)
 WOB_MAX_KN = 5000.0
+PROGRESS_EVERY_S = 30.0
 BETA2_DEFAULT = 10.6  # = model.laws.PAPER["beta2"] (kept literal so --help needs no numpy)
 
 
@@ -149,11 +150,20 @@ def main(argv: list[str] | None = None) -> int:
 
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
+    elif not args.no_progress:  # not a terminal (log file, CI): a plain line every PROGRESS_EVERY_S
+        last = [time.monotonic()]
+
+        def progress(done: int, total: int) -> None:
+            now = time.monotonic()
+            if now - last[0] >= PROGRESS_EVERY_S and done < total:
+                last[0] = now
+                print(f"stability map: {done}/{total} {'runs' if mc else 'points'} done", file=sys.stderr,
+                      flush=True)
 
     def log(msg: str) -> None:
         (bar.write if bar is not None else lambda m: print(m, file=sys.stderr, flush=True))(msg)
 
-    t_compute = time.perf_counter()
+    t_compute, c_compute = time.perf_counter(), time.process_time()
     kw = dict(executor=args.executor, workers=args.workers, scheduler=args.scheduler, progress=progress,
               connect_timeout_s=args.connect_timeout, stall_timeout_s=args.stall_timeout, log=log)
     try:
@@ -170,17 +180,17 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if bar is not None:
             bar.close()
-    t_written = time.perf_counter()
+    t_written, c_written = time.perf_counter(), time.process_time()
     from .output import write_all
 
     paths = write_all(result, out, png=False)
-    t_files = time.perf_counter()
+    t_files, c_files = time.perf_counter(), time.process_time()
     if not args.no_png:
         from .output import PNG_NAME, write_mc_png, write_png
 
         paths["png"] = out / PNG_NAME
         (write_mc_png if mc else write_png)(result, paths["png"])
-    t_end = time.perf_counter()
+    t_end, c_end = time.perf_counter(), time.process_time()
     n_fail = int(result.failed.sum())
     head = (f"{result.n_points} points" + (f" x {mc.n_samples} runs" if mc else "")
             + f" in {result.wall_s:.2f} s ({result.point_steps_per_s / 1e6:.2f} M point-steps/s, "
@@ -193,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
         print(head + f"stable {int((finite < 0.5).sum())}, unstable {int((finite >= 0.5).sum())}, "
               f"failed {n_fail}, unsettled {int(result.unsettled.sum())}")
     print(f"wall: startup {t_compute - t_start:.2f} s, compute {t_written - t_compute:.2f} s, "
-          f"csv+json {t_files - t_written:.2f} s, png {t_end - t_files:.2f} s", file=sys.stderr)
+          f"csv+json {t_files - t_written:.2f} s, png {t_end - t_files:.2f} s; cpu (all threads, since "
+          f"interpreter start): startup {c_compute:.2f} s, compute {c_written - c_compute:.2f} s, "
+          f"csv+json {c_files - c_written:.2f} s, png {c_end - c_files:.2f} s", file=sys.stderr)
     for p in paths.values():
         print(p)
     return 0
