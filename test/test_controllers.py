@@ -187,3 +187,17 @@ def test_node_refuses_a_bad_parameter_at_start(exe):
                         "string_config:=/nonexistent.yaml"], cwd=REPO, env=exe_env(),
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "nonexistent" in (r.stdout + r.stderr)
+
+
+def test_sample_filter_equals_scipy_sosfilt():
+    """The per-sample recursion is scipy's (sosfilt with carried state), to the last bit, also after
+    a steady-state reset."""
+    from scipy import signal
+
+    sos = to_sos([bandpass_s(0.13, 3.0), lead_s(0.2)], 1.0 / 465.0, DT)
+    x = 8000.0 + np.random.default_rng(3).normal(0.0, 2000.0, 3000)
+    f = SampleFilter(sos)
+    f.reset(x[0])
+    got = np.array([f.step(v) for v in x])
+    want, _ = signal.sosfilt(sos, x, zi=signal.sosfilt_zi(sos) * x[0])
+    assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))

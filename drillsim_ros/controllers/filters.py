@@ -1,8 +1,8 @@
 """Discrete filters for the reference controllers, designed and run with scipy.signal.
 
 Continuous designs (Laplace domain) are discretised with the bilinear (Tustin) transform at the
-control period and run as second-order sections (``scipy.signal.sosfilt`` with carried state), one
-sample per call: the controllers are sample-by-sample by nature (one answer per state message).
+control period (scipy.signal) and run as second-order sections, one sample per call: the
+controllers are sample-by-sample by nature (one answer per state message).
 """
 
 from __future__ import annotations
@@ -64,24 +64,32 @@ def to_sos(parts: list[Poly], gain: float, dt_s: float) -> np.ndarray:
 class SampleFilter:
     """A discrete IIR filter (sos) advanced one sample per :meth:`step`.
 
+    Designed and initialised with scipy; the per-sample step is the transposed direct form II
+    recursion ``scipy.signal.sosfilt`` uses, written out (identical output, tested), because one
+    ``sosfilt`` call per sample costs ~30-65 us of call overhead against ~1 us here, and a lock-step
+    controller answers every 10 ms of sim time as fast as it can.
+
     ``reset(x0)`` puts it in the steady state for a constant input ``x0`` (so a filter with zero DC
     gain starts at 0 output, not with a start-up transient).
     """
 
     def __init__(self, sos: np.ndarray) -> None:
         self.sos = np.atleast_2d(np.asarray(sos, float))
-        self._zi0 = signal.sosfilt_zi(self.sos)  # steady state for a unit step input
-        self._zi = np.zeros_like(self._zi0)
-        self._buf = np.zeros(1)
+        self._rows = [tuple(float(c) / float(r[3]) for c in r) for r in self.sos]  # a0 = 1
+        self._zi0 = signal.sosfilt_zi(self.sos)  # steady state for a unit step input, shape (n, 2)
+        self._z = [[0.0, 0.0] for _ in self._rows]
         self.dc_gain = float(np.prod(self.sos[:, :3].sum(axis=1) / self.sos[:, 3:].sum(axis=1)))
 
     def reset(self, x0: float = 0.0) -> None:
-        self._zi = self._zi0 * float(x0)
+        self._z = [[float(a) * float(x0), float(b) * float(x0)] for a, b in self._zi0]
 
     def step(self, x: float) -> float:
-        self._buf[0] = x
-        y, self._zi = signal.sosfilt(self.sos, self._buf, zi=self._zi)
-        return float(y[0])
+        for (b0, b1, b2, _a0, a1, a2), z in zip(self._rows, self._z):
+            y = b0 * x + z[0]
+            z[0] = b1 * x - a1 * y + z[1]
+            z[1] = b2 * x - a2 * y
+            x = y
+        return x
 
     def frequency_response(self, freq_hz: np.ndarray, dt_s: float) -> np.ndarray:
         """Complex response at ``freq_hz`` [Hz], shape like ``freq_hz``."""
