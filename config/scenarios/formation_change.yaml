@@ -1,8 +1,8 @@
-# A formation change: the rock's b0 (Eq. 12) steps through the sim parameter rock_strength_factor at
-# 120 RPM, 150 kN (hysteretic beta1 = 0.14). Soft rock (x0.5) drills without stick-slip open loop (the start-up
-# transient decays to SS ~ 0.28 by 60 s, 0.07 at steady state),
-# hard rock (x1.3) sticks and slips (SS > 1); the controller is switched on in the hard rock, and
-# then the rock gets harder still (x1.6).
+# A formation change: the rock's b0 (Eq. 12) steps through the sim parameter rock_strength_factor
+# at 120 RPM, 150 kN (hysteretic beta1 = 0.14). Soft rock (x0.5) drills without stick-slip open
+# loop (the start-up transient decays to SS ~ 0.28 by 60 s; 0.07 at steady state), hard rock (x1.3)
+# sticks and slips (SS > 1); the controller is switched on in the hard rock, then the rock gets
+# harder still (x1.6).
 name: formation_change
 description: "Rock b0 x0.5 -> x1.3 (off) -> on -> x1.6 at 120 RPM, 150 kN (beta1 = 0.14)"
 sim_parameters:
