@@ -1,4 +1,4 @@
-"""Stability sweep (paper Sec. 4): grid parsing, batched engine, executors, output files.
+"""Stability sweep (paper Sec. 4): grid parsing, batched engine, Monte Carlo maps, executors, output files.
 
 Exports are resolved lazily (PEP 562) so that ``drillsim_ros.sweep.worker`` can be imported by a
 fresh pool worker without pulling in numpy/numba first.
@@ -11,8 +11,9 @@ from typing import Any
 
 _EXPORTS = {
     "MODELS": "engine", "ChunkResult": "engine", "SweepCancelled": "engine", "SweepSpec": "engine",
-    "run_chunk": "engine", "StabilityMap": "executors", "run_map": "executors", "GridError": "grid",
-    "parse_axis": "grid",
+    "run_chunk": "engine", "check_measurable": "engine", "StabilityMap": "executors", "run_map": "executors",
+    "MonteCarloMap": "executors", "run_mc_map": "executors", "SchedulerError": "executors",
+    "MonteCarloSpec": "montecarlo", "GridError": "grid", "parse_axis": "grid",
 }
 
 __all__ = sorted(_EXPORTS)
