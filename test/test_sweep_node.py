@@ -147,7 +147,13 @@ def test_bad_grid_and_bad_parameters_refused(sweep_node):
     assert c.set(rpm_min=60.0, settle_time_s=18.0) == [True, True]
     r = c.run()
     assert not r.success and "settle_time_s" in r.message
-    assert c.set(settle_time_s=2.0) == [True]
+    assert c.set(settle_time_s=10.0) == [True]  # an 8 s window cannot hold two stick-slip cycles
+    r = c.run()
+    assert not r.success and "too short" in r.message, r.message
+    assert c.set(settle_time_s=2.0, scheduler="localhost:8786") == [True, True]
+    r = c.run()
+    assert not r.success and "tcp://" in r.message, r.message
+    assert c.set(scheduler="") == [True]
     r = c.run()
     assert r.success, r.message
     assert wait_for(lambda: c.maps, 60.0)
