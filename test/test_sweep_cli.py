@@ -166,3 +166,14 @@ def test_no_png_writes_csv_and_json_only(tmp_path):
     assert main(["--rpm", "100", "--wob-kn", "150", "--model", "reversible", "--sim-time", "17", "--settle",
                  "1", "--no-png", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["stability_map.csv", "summary.json"]
+
+
+def test_small_job_imports_no_plotting_dask_or_progress_bar(tmp_path):
+    """Lazy imports: a --no-png map without a terminal loads neither matplotlib, dask nor tqdm."""
+    code = ("import sys; from drillsim_ros.sweep.cli import main; "
+            f"rc = main(['--rpm', '100', '--wob-kn', '150', '--model', 'reversible', '--sim-time', '17', "
+            f"'--settle', '1', '--no-png', '--out', {str(tmp_path / 'o')!r}]); "
+            "print(rc, sorted(m for m in ('matplotlib', 'dask', 'distributed', 'tqdm') if m in sys.modules))")
+    p = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=exe_env(), capture_output=True, text=True,
+                       timeout=120)
+    assert p.stdout.splitlines()[-1] == "0 []", p.stdout + p.stderr
