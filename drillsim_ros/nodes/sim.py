@@ -63,6 +63,12 @@ PARAMETERS: dict[str, Spec] = {
                             read_only=True),
 }
 
+SESSION_KEYS = ("model", "beta1", "beta2", "scheme", "string_config", "initial_speed_rad_s", "initial_wob_n",
+                "ss_window_s", "min_speed_setpoint_rad_s", "max_speed_setpoint_rad_s", "max_wob_n",
+                "rock_strength_factor")
+RECONFIGURABLE = ("model", "beta1", "beta2", "ss_window_s", "min_speed_setpoint_rad_s",
+                  "max_speed_setpoint_rad_s", "max_wob_n", "rock_strength_factor")
+
 USAGE = """usage: python -m drillsim_ros sim [--help] [--ros-args ...]
 
 Real-time torsional drill-string simulator node 'drillsim' (Ritto et al., hysteretic bit/rock law).
@@ -114,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from .sim_node import SimNode, StartupError, make_executor
+    from .sim_node import SimNode, StartupError
+    from .sim_support import make_executor
 
     try:
         rclpy.init(args=["sim", *argv], signal_handler_options=SignalHandlerOptions.NO)

@@ -10,43 +10,39 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import replace
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
-from ..model.config import ConfigError, load_string_config
-from ..runtime import LockstepGate, Pacer, RigRunner, RigSession, Scenario, SessionConfig, steps_per_period
+from ..model.config import ConfigError
+from ..runtime import LockstepGate, Pacer, RigRunner, RigSession, SessionConfig, steps_per_period
 from ..runtime.cdr import float64_cdr, float64_from_cdr
-from .params import check_choices, declare_all
-from .sim import PARAMETERS
-from .sim_support import build_templates, open_recorder, recording_health
+from .params import check_choices
+from .sim import PARAMETERS, RECONFIGURABLE, SESSION_KEYS
+from .sim_support import (
+    DIAG_QOS,
+    EVENTS_QOS,
+    SETPOINT_QOS,
+    STATE_QOS,
+    build_templates,
+    check_scenario_limits,
+    declare_sim_parameters,
+    diagnostics_msg,
+    name_taken,
+    open_recorder,
+    recording_health,
+    startup_lines,
+)
 
-__all__ = ["SimNode", "StartupError", "make_executor"]
-
-SETPOINT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)   # default-QoS and latched publishers
-STATE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-DIAG_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-EVENTS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-SESSION_KEYS = ("model", "beta1", "beta2", "scheme", "string_config", "initial_speed_rad_s", "initial_wob_n",
-                "ss_window_s", "min_speed_setpoint_rad_s", "max_speed_setpoint_rad_s", "max_wob_n",
-                "rock_strength_factor")
-RECONFIGURABLE = ("model", "beta1", "beta2", "ss_window_s", "min_speed_setpoint_rad_s",
-                  "max_speed_setpoint_rad_s", "max_wob_n", "rock_strength_factor")
-LEVEL = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
-
+__all__ = ["SimNode", "StartupError"]
 
 class StartupError(Exception):
     """The node cannot start: bad parameter, string, scenario or record path, or name taken."""
@@ -59,9 +55,9 @@ class SimNode(Node):
         super().__init__("drillsim")
         self._created = time.monotonic()
         try:
-            get = self._declare_parameters()
-            self.session = RigSession(SessionConfig(**{k: get[k] for k in SESSION_KEYS}), string=self._string)
-            self._check_scenario_limits()
+            get, self.scenario, string = declare_sim_parameters(self, PARAMETERS)
+            self.session = RigSession(SessionConfig(**{k: get[k] for k in SESSION_KEYS}), string=string)
+            check_scenario_limits(self.scenario, self.session.cfg)
         except (ValueError, ConfigError) as exc:   # ScenarioError is a ValueError
             raise StartupError(str(exc)) from None
         self._desired = self.session.cfg          # combined parameter state, validated on every set
@@ -107,48 +103,10 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._post_set_parameters)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        rate = 1.0 / (self.k * self.session.dt_s)
-        if abs(rate - get["publish_rate_hz"]) > 1e-6:
-            self.get_logger().warning(f"publish_rate_hz {get['publish_rate_hz']:g} is not 2000/k; "
-                                      f"using {rate:g} Hz")
-        mode = "lock-step" if self.gate else f"real_time_factor {get['real_time_factor']:g}"
-        self.get_logger().info(
-            f"drillsim: {self.session.cfg.model} law, {rate:g} Hz, {mode}, setpoints "
-            f"{self.session.speed_setpoint_rad_s:g} rad/s / {self.session.wob_setpoint_n:g} N"
-            + (f", scenario {self.scenario.name!r} ({self.scenario.duration_s:g} s)" if self.scenario else "")
-            + (f", recording to {self.recorder.path}" if self.recorder else ""))
+        for level, line in startup_lines(get, self.k, self.session, self.scenario, self.recorder):
+            (self.get_logger().warning if level == "warn" else self.get_logger().info)(line)
 
     # -- parameters ------------------------------------------------------------------------
-    def _declare_parameters(self) -> dict:
-        """Declare all parameters. Defaults: built-in < string config's operating point < scenario
-        (initial, sim_parameters) < command line / params file."""
-        scn = declare_all(self, {"scenario": PARAMETERS["scenario"]})["scenario"]
-        self.scenario = Scenario.load(scn) if scn else None
-        defaults = dict(self.scenario.sim_parameters) if self.scenario else {}
-        if self.scenario and (bad := sorted(set(defaults) - set(PARAMETERS) - {"scenario"})):
-            raise ValueError(f"scenario {self.scenario.name!r}: unknown sim parameter(s) {bad}")
-        get = declare_all(self, {"string_config": PARAMETERS["string_config"]}, defaults)
-        self._string = load_string_config(get["string_config"] or None)
-        base = {}
-        if (op := getattr(self._string, "operating_point", None)) is not None:
-            base = {"initial_speed_rad_s": float(op[0]), "initial_wob_n": float(op[1])}
-        if self.scenario:
-            base = {"initial_speed_rad_s": self.scenario.initial_speed_rad_s,
-                    "initial_wob_n": self.scenario.initial_wob_n}
-        rest = {n: p for n, p in PARAMETERS.items() if n not in ("scenario", "string_config")}
-        get.update(declare_all(self, rest, {**base, **defaults}), scenario=scn)
-        if get["dt"] != 5e-4:
-            raise ValueError(f"parameter dt is fixed at 5e-4 s, got {get['dt']}")
-        return get
-
-    def _check_scenario_limits(self) -> None:
-        c, scn = self.session.cfg, self.scenario
-        for ph in scn.phases if scn else ():
-            if not (c.min_speed_setpoint_rad_s <= ph.speed_to_rad_s <= c.max_speed_setpoint_rad_s
-                    and ph.wob_to_n <= c.max_wob_n):
-                raise ValueError(f"scenario {scn.name!r} phase {ph.name!r}: references outside the "
-                                 "setpoint limits (min/max_speed_setpoint_rad_s, max_wob_n)")
-
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate the COMBINED state (earlier accepted changes + these) before accepting."""
         changes = {p.name: p.value for p in params if p.name in RECONFIGURABLE}
@@ -191,12 +149,8 @@ class SimNode(Node):
     def check_unique_name(self, wait_s: float = 1.5) -> None:
         """StartupError if another node of this name and namespace is on the domain."""
         time.sleep(max(0.0, self._created + wait_s - time.monotonic()))   # discovery
-        me = (self.get_name(), self.get_namespace())
-        if self.get_node_names_and_namespaces().count(me) > 1:
-            raise StartupError(
-                f"a node named {self.get_fully_qualified_name()} is already running on ROS_DOMAIN_ID "
-                f"{os.environ.get('ROS_DOMAIN_ID', '0')}; refusing to start a second one (both would publish "
-                "/clock and share parameters). Stop it, or use -r __ns:=/rig2 or another ROS_DOMAIN_ID")
+        if (reason := name_taken(self)) is not None:
+            raise StartupError(reason)
 
     # -- subscriptions (executor thread): O(1) per message -------------------------------------
     def _on_speed(self, data: bytes) -> None:
@@ -267,12 +221,7 @@ class SimNode(Node):
         self.get_logger().info(f"event: {msg.data if ev['event'] != 'start' else 'start'}")
 
     def _publish_diagnostics(self, snap) -> None:
-        arr = DiagnosticArray()
-        arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(snap.time_ns, 1_000_000_000)
-        st = DiagnosticStatus(level=LEVEL[snap.level], message=snap.message, hardware_id="drillsim",
-                              name=f"{self.get_fully_qualified_name().lstrip('/')}: rig")
-        st.values = [KeyValue(key=k, value=v) for k, v in snap.values.items()]
-        arr.status = [st]
+        arr = diagnostics_msg(snap, f"{self.get_fully_qualified_name().lstrip('/')}: rig")
         self.pub_diag.publish(arr)
         if self.recorder is not None:
             self.recorder.write(self.pub_diag.topic_name, arr, snap.time_ns)
@@ -312,18 +261,3 @@ class SimNode(Node):
                 code = 1
         self._exit_code = code
         return code
-
-
-def make_executor():
-    """rclpy's C++ EventsExecutor where available (per-message cost a fraction of the Python
-    SingleThreadedExecutor's); ``DRILLSIM_EXECUTOR=single`` forces the Python executor."""
-    from rclpy.executors import SingleThreadedExecutor
-
-    if os.environ.get("DRILLSIM_EXECUTOR", "events") != "single":
-        try:
-            from rclpy.experimental import EventsExecutor
-
-            return EventsExecutor()
-        except (ImportError, AttributeError, RuntimeError):
-            pass
-    return SingleThreadedExecutor()

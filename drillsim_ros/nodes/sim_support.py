@@ -1,14 +1,26 @@
-"""Helpers of the ``drillsim`` node kept out of its class: CDR templates, the recorder (opened
-through the recording API: path checked at start, errors visible at once) and its health check."""
+"""Helpers of the ``drillsim`` node kept out of its class: parameter resolution (scenario and
+string-config defaults), CDR templates, the recorder (opened through the recording API: path
+checked at start, errors visible at once) and its health check, diagnostics messages, the
+executor and the node-name check."""
 
 from __future__ import annotations
 
 import os
 from typing import Any
 
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
 from ..runtime.cdr import CdrTemplate
 
-__all__ = ["build_templates", "open_recorder", "recording_health"]
+_R, _V, _TL = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
+SETPOINT_QOS = QoSProfile(depth=10, reliability=_R, durability=_V)  # default-QoS and latched publishers
+STATE_QOS = QoSProfile(depth=100, reliability=_R, durability=_V)
+DIAG_QOS = QoSProfile(depth=10, reliability=_R, durability=_V)
+EVENTS_QOS = QoSProfile(depth=50, reliability=_R, durability=_TL)
+
+__all__ = ["DIAG_QOS", "EVENTS_QOS", "SETPOINT_QOS", "STATE_QOS", "build_templates", "check_scenario_limits",
+           "declare_sim_parameters", "diagnostics_msg", "make_executor", "name_taken", "open_recorder",
+           "recording_health", "startup_lines"]
 
 
 def build_templates(serialize, deserialize, joint_state_cls, clock_cls) -> tuple[CdrTemplate, CdrTemplate]:
@@ -103,3 +115,91 @@ def recording_health(rec: Any) -> tuple[int, str, dict[str, str]]:
     if err is None:
         return 0, "", values
     return 2, f"recording failed: {err}; {lost} message(s) not stored", values
+
+
+def declare_sim_parameters(node, specs: dict) -> tuple[dict, Any, Any]:
+    """Declare the sim's parameters -> (values, Scenario | None, StringConfig). Defaults, lowest
+    first: built-in < the string config's ``operating_point`` < the scenario (``initial``,
+    ``sim_parameters``) < command line / params file. ValueError / ConfigError on problems."""
+    from ..model.config import load_string_config
+    from ..runtime import Scenario
+    from .params import declare_all
+
+    name = declare_all(node, {"scenario": specs["scenario"]})["scenario"]
+    scenario = Scenario.load(name) if name else None
+    defaults = dict(scenario.sim_parameters) if scenario else {}
+    if scenario and (bad := sorted(set(defaults) - set(specs) - {"scenario"})):
+        raise ValueError(f"scenario {scenario.name!r}: unknown sim parameter(s) {bad}")
+    get = declare_all(node, {"string_config": specs["string_config"]}, defaults)
+    string = load_string_config(get["string_config"] or None)
+    base = {}
+    if (op := getattr(string, "operating_point", None)) is not None:
+        base = {"initial_speed_rad_s": float(op[0]), "initial_wob_n": float(op[1])}
+    if scenario:
+        base = {"initial_speed_rad_s": scenario.initial_speed_rad_s, "initial_wob_n": scenario.initial_wob_n}
+    rest = {n: p for n, p in specs.items() if n not in ("scenario", "string_config")}
+    get.update(declare_all(node, rest, {**base, **defaults}), scenario=name)
+    if get["dt"] != 5e-4:
+        raise ValueError(f"parameter dt is fixed at 5e-4 s, got {get['dt']}")
+    return get, scenario, string
+
+
+def check_scenario_limits(scenario, cfg) -> None:
+    """ValueError if a scenario reference lies outside the setpoint limits."""
+    for ph in scenario.phases if scenario else ():
+        if not (cfg.min_speed_setpoint_rad_s <= ph.speed_to_rad_s <= cfg.max_speed_setpoint_rad_s
+                and ph.wob_to_n <= cfg.max_wob_n):
+            raise ValueError(f"scenario {scenario.name!r} phase {ph.name!r}: references outside the "
+                             "setpoint limits (min/max_speed_setpoint_rad_s, max_wob_n)")
+
+
+def diagnostics_msg(snap, name: str):
+    """diagnostic_msgs/DiagnosticArray of a runner snapshot (one status ``name``)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    level = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
+    arr = DiagnosticArray()
+    arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(snap.time_ns, 1_000_000_000)
+    st = DiagnosticStatus(level=level[snap.level], message=snap.message, hardware_id="drillsim", name=name)
+    st.values = [KeyValue(key=k, value=v) for k, v in snap.values.items()]
+    arr.status = [st]
+    return arr
+
+
+def name_taken(node) -> str | None:
+    """The reason to refuse starting if another node of this name and namespace is on the graph."""
+    me = (node.get_name(), node.get_namespace())
+    if node.get_node_names_and_namespaces().count(me) <= 1:
+        return None
+    return (f"a node named {node.get_fully_qualified_name()} is already running on ROS_DOMAIN_ID "
+            f"{os.environ.get('ROS_DOMAIN_ID', '0')}; refusing to start a second one (both would publish "
+            "/clock and share parameters). Stop it, or use -r __ns:=/rig2 or another ROS_DOMAIN_ID")
+
+
+def make_executor():
+    """rclpy's C++ EventsExecutor where available (per-message cost a fraction of the Python
+    SingleThreadedExecutor's); ``DRILLSIM_EXECUTOR=single`` forces the Python executor."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if os.environ.get("DRILLSIM_EXECUTOR", "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except (ImportError, AttributeError, RuntimeError):
+            pass
+    return SingleThreadedExecutor()
+
+
+def startup_lines(get: dict, k: int, session, scenario, recorder) -> list[tuple[str, str]]:
+    """(level, text) lines logged when the node has started."""
+    rate = 1.0 / (k * session.dt_s)
+    out = []
+    if abs(rate - get["publish_rate_hz"]) > 1e-6:
+        out.append(("warn", f"publish_rate_hz {get['publish_rate_hz']:g} is not 2000/k; using {rate:g} Hz"))
+    mode = "lock-step" if get["lockstep"] else f"real_time_factor {get['real_time_factor']:g}"
+    out.append(("info", f"drillsim: {session.cfg.model} law, {rate:g} Hz, {mode}, setpoints "
+                f"{session.speed_setpoint_rad_s:g} rad/s / {session.wob_setpoint_n:g} N"
+                + (f", scenario {scenario.name!r} ({scenario.duration_s:g} s)" if scenario else "")
+                + (f", recording to {recorder.path}" if recorder else "")))
+    return out
