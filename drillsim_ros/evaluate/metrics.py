@@ -34,10 +34,7 @@ from ..model.analysis import severity
 __all__ = ["SS_WINDOW_S", "STICK_FRACTION", "SUPPRESS_SS", "SUPPRESS_WINDOW_S", "Segment",
            "phase_metrics", "sliding_severity"]
 
-try:  # one stick threshold for every tool (diagnosis' stick detector)
-    from ..diagnosis.segment import STICK_FRACTION
-except ImportError:  # pragma: no cover - older layout
-    from ..diagnosis.cycles import STICK_FRACTION
+from ..diagnosis.segment import STICK_FRACTION  # one stick threshold for every tool
 
 SS_WINDOW_S = 30.0
 SUPPRESS_WINDOW_S = 10.0
