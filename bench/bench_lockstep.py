@@ -33,7 +33,7 @@ def env() -> dict[str, str]:
     return e
 
 
-def run(sim_time_s: float, rate_hz: float, tmp: Path) -> dict:
+def run(sim_time_s: float, rate_hz: float, tmp: Path, ctl_args: tuple[str, ...] = ()) -> dict:
     scn = tmp / "bench.yaml"
     scn.write_text(f"name: bench\ninitial: {{speed_rpm: 120.0, wob_kn: 245.0}}\n"
                    f"phases:\n  - {{name: on, duration_s: {sim_time_s}, controller_on: true}}\n")
@@ -41,8 +41,8 @@ def run(sim_time_s: float, rate_hz: float, tmp: Path) -> dict:
     sim = subprocess.Popen([sys.executable, "-m", "drillsim_ros", "sim", "--ros-args", "-p", "lockstep:=true",
                             "-p", f"scenario:={scn}", "-p", f"publish_rate_hz:={rate_hz}"],
                            cwd=REPO, env=env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    ctl = subprocess.Popen([sys.executable, str(REPO / "test" / "lockstep_controller.py")], env=env(),
-                           stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    ctl = subprocess.Popen([sys.executable, str(REPO / "test" / "lockstep_controller.py"), *ctl_args],
+                           env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     try:
         out, _ = sim.communicate(timeout=600)
     finally:
@@ -68,9 +68,12 @@ def main() -> int:
     print(f"machine: {machine()}")
     print(f"lock-step, trivial rclpy controller, {a.rate:g} Hz control, {a.sim_time:g} s of sim time per run")
     with tempfile.TemporaryDirectory() as d:
-        for i in range(a.runs):
-            r = run(a.sim_time, a.rate, Path(d))
-            print(f"  run {i + 1}: {r['rtf']:.1f}x real time (stepping loop {r['loop_wall_s']:.2f} s wall, "
+        for i in range(2 * a.runs):
+            minimal = i % 2 == 1
+            r = run(a.sim_time, a.rate, Path(d), ("--ignore-references",) if minimal else ())
+            kind = "torque only      " if minimal else "torque+references"
+            print(f"  run {i // 2 + 1}, controller subscribes {kind}: {r['rtf']:.1f}x real time "
+                  f"(stepping loop {r['loop_wall_s']:.2f} s wall, "
                   f"whole run incl. start-up {r['total_wall_s']:.2f} s), {r['period_us']:.0f} us per control "
                   f"period, lock-step timeouts {r['timeouts']}")
     return 0

@@ -4,8 +4,9 @@ Answers every ``top_drive/torque`` message with one ``top_drive/speed_setpoint``
 speed = reference + gain * (surface torque - torque at the first message) [rad/s], a deterministic
 function of the state. ``--wob`` also answers on ``wob_setpoint`` (``--wob-value`` N, default the
 WOB reference); ``--no-speed`` makes it a WOB-only controller. ``--latched`` publishes with
-transient-local QoS. ``--answer-first N`` answers only the first N messages (then stays connected
-and silent); ``--stop-after N`` exits after N answers.
+transient-local QoS; ``--ignore-references`` subscribes to ``top_drive/torque`` only.
+``--answer-first N`` answers only the first N messages (then stays connected and silent);
+``--stop-after N`` exits after N answers.
 
     python test/lockstep_controller.py [--gain 1e-5] [--wob] [--latched] [--stop-after N]
 """
@@ -38,8 +39,9 @@ class TrivialController(Node):
         self.wob_value = args.wob_value
         self.pub = None if args.no_speed else self.create_publisher(Float64, "top_drive/speed_setpoint", qos)
         self.pub_wob = self.create_publisher(Float64, "wob_setpoint", qos) if args.wob else None
-        self.create_subscription(Float64, "top_drive/speed_reference", self._on_ref, 10)
-        self.create_subscription(Float64, "wob_reference", self._on_wob_ref, 10)
+        if not args.ignore_references:
+            self.create_subscription(Float64, "top_drive/speed_reference", self._on_ref, 10)
+            self.create_subscription(Float64, "wob_reference", self._on_wob_ref, 10)
         self.create_subscription(Float64, "top_drive/torque", self._on_torque, 10)
 
     def _on_ref(self, msg: Float64) -> None:
@@ -70,6 +72,7 @@ def main() -> int:
     ap.add_argument("--stop-after", type=int, default=0)
     ap.add_argument("--answer-first", type=int, default=0)
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--ignore-references", action="store_true", help="subscribe to top_drive/torque only")
     ap.add_argument("--wob-value", type=float, default=None)
     ap.add_argument("--name", default="trivial_controller")
     args = ap.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:])
