@@ -265,3 +265,17 @@ def test_speed_and_wob_controllers_together(tmp_path):
     assert code == 0 and run["ok"] and run["lockstep_timeouts"] == 0, run
     off, on = run["phases"]
     assert on["mean_bit_torque_nm"] < 0.65 * off["mean_bit_torque_nm"]   # 122.5 kN vs 245 kN
+
+
+def test_commands_domains_and_run_names():
+    from drillsim_ros.evaluate.cli import _slug
+    from drillsim_ros.evaluate.runner import DOMAIN_RANGE, parse_command, pick_domain_id
+
+    assert parse_command("python -m drillsim_ros ztorque --ros-args -p enabled:=false") == [
+        sys.executable, "-m", "drillsim_ros", "ztorque", "--ros-args", "-p", "enabled:=false"]
+    assert parse_command("sh -c 'echo a b'")[2] == "echo a b"           # shell-style quoting, no shell
+    doms = {pick_domain_id() for _ in range(200)}
+    assert min(doms) >= DOMAIN_RANGE[0] and max(doms) <= DOMAIN_RANGE[1] and len(doms) > 20
+    assert os.environ["ROS_DOMAIN_ID"] not in {str(d) for d in doms}    # never the caller's own
+    assert _slug(parse_command("python -m drillsim_ros soft_torque")) == "soft_torque"
+    assert _slug(parse_command(f"{USER} --pidfile /tmp/p")) == "user_controller"
