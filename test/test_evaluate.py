@@ -276,6 +276,10 @@ def test_commands_domains_and_run_names():
     assert parse_command("sh -c 'echo a b'")[2] == "echo a b"           # shell-style quoting, no shell
     doms = {pick_domain_id() for _ in range(200)}
     assert min(doms) >= DOMAIN_RANGE[0] and max(doms) <= DOMAIN_RANGE[1] and len(doms) > 20
-    assert os.environ["ROS_DOMAIN_ID"] not in {str(d) for d in doms}    # never the caller's own
+    os.environ["ROS_DOMAIN_ID"], saved = str(DOMAIN_RANGE[0]), os.environ["ROS_DOMAIN_ID"]
+    try:                                                                  # never the caller's own
+        assert DOMAIN_RANGE[0] not in {pick_domain_id() for _ in range(300)}
+    finally:
+        os.environ["ROS_DOMAIN_ID"] = saved
     assert _slug(parse_command("python -m drillsim_ros soft_torque")) == "soft_torque"
     assert _slug(parse_command(f"{USER} --pidfile /tmp/p")) == "user_controller"
