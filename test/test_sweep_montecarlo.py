@@ -46,7 +46,10 @@ def test_zero_cv_reproduces_the_deterministic_map_exactly():
     st = mc.stats()
     assert set(np.unique(st["p_stick_slip"])) <= {0.0, 1.0}
     np.testing.assert_array_equal(st["p_stick_slip"] == 1.0, det.ss >= 0.5)
-    np.testing.assert_array_equal(st["ss_mean"], det.ss)  # bit-identical: the factor is exactly 1
+    for k in range(3):  # every run is the deterministic run, bit for bit: the factor is exactly 1
+        np.testing.assert_array_equal(mc.ss[:, :, k], det.ss)
+    np.testing.assert_allclose(st["ss_mean"], det.ss, rtol=1e-15)  # (a + a + a) / 3 may round
+    np.testing.assert_array_equal(st["ss_p10"], det.ss)
     assert 0 < np.sum(det.ss >= 0.5) < det.ss.size       # the grid straddles the boundary
 
 
