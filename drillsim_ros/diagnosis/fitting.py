@@ -74,8 +74,11 @@ BOUNDS = {
     "log_beta2": (np.log(0.05), np.log(1e3)),
 }
 # a fit on one of these bounds is not preferred (the parameter is then not a finding but a limit)
-# (the Eq. 12 exponent and b2/b3 boxes are numerical: a fit on them is flagged in the report, not excluded)
-PLAUSIBILITY_BOUNDS = {"beta1": "hi", "log_tau_s": "hi", "delay_s": "hi"}
+# Eq. 12 exponents pushed to their box (b4 in [0.05, 3], b5 - b4 in [0.02, 4]) mean the data want a
+# law shape outside Eq. 12's family: not a finding. The b2/b3/beta2 boxes are numerical: a fit on
+# them is flagged in the report, not excluded.
+PLAUSIBILITY_BOUNDS = {"b4": "both", "log_b5_minus_b4": "both", "beta1": "hi", "log_tau_s": "hi",
+                       "delay_s": "hi"}
 
 
 @dataclass(frozen=True)

@@ -278,7 +278,8 @@ def run_batch(
     n = omega.size
     nch = math.ceil(n / per)
     om, wb, rk = _chunks(omega, per, nch), _chunks(wob, per, nch), _chunks(rock, per, nch)
-    sim = Simulator(rom, law, dt=dt_sim, top_drive=td, n_points=P, parallel=False)
+    # points are independent (no reduction across them): splitting them over threads is deterministic
+    sim = Simulator(rom, law, dt=dt_sim, top_drive=td, n_points=P, parallel=P >= 4)
     sim.set_rock_factor(b0_factors * rk[0])
     sim.reset(0.0, wb[0])
     ramp_chunks = max(1, round(RAMP_S / (per * dt_rec)))
