@@ -156,9 +156,11 @@ def _evidence(cause: str, sel: Selection, d: Data, base_resid: np.ndarray) -> st
             f"stays {f.spec.law_name}); limits: {d.lag_limit_reason}"
         )
     v = b0_segments(f, d)
+    sc, unit = ((float(np.mean(d.wob)) / WOB_REF_N, f"N m at the record's mean WOB {np.mean(d.wob):.4g} N")
+                if d.wob_known else (1.0, "N m (record torque scale)"))
     return (
         f"the rock strength b0 changes over time (coefficient of variation {v['b0_cv']:.3g} of b0(t) after "
-        f"removing estimation noise; range {v['b0_min']:.4g}-{v['b0_max']:.4g} N m at 245 kN over "
+        f"removing estimation noise; range {v['b0_min'] * sc:.4g}-{v['b0_max'] * sc:.4g} {unit} over "
         f"{v['segments']} segments of half a slip phase): a held-out segment's own b0, estimated on half of "
         "its samples, predicts the other half better than one b0 for the record (plot: b0_over_time.png)"
     )

@@ -163,6 +163,29 @@ class Selection:
     marginal: list[str] = field(default_factory=list)
 
 
+# Practical relevance floors: an effect smaller than this is not a finding whatever its p-value
+# (beta1: a +-3 % loop on the fraction term; b0_cv: a 2 % spread of the rock strength).
+RELEVANCE_FLOORS = {"hysteresis": ("beta1", 0.03), "rock_variability": ("b0_cv", 0.02)}
+
+
+def _relevance(e: Evaluation, d: Data) -> None:
+    """Mark a fit inadmissible when a cause's size is below its RELEVANCE_FLOORS entry."""
+    for cause, (name, floor) in RELEVANCE_FLOORS.items():
+        if cause not in e.spec.causes:
+            continue
+        if name == "b0_cv":
+            from .fitting import b0_segments
+
+            v = b0_segments(e.fit, d)["b0_cv"]
+        else:
+            v = e.fit.params.get(name, 0.0)
+        if not (v >= floor):
+            tag = f"{name}<{floor:g}"
+            if tag not in e.fit.implausible:
+                e.fit.implausible.append(tag)
+                e.fit.at_bounds.append(f"{name}={v:.3g} below the relevance floor {floor:g}")
+
+
 def _supported(c: Comparison, alpha_eff: float, min_gain_pct: float) -> bool:
     return c.p_value < alpha_eff and c.gain_pct >= min_gain_pct
 
@@ -215,6 +238,7 @@ def select_causes(
         variants[frozenset({"sensor_lag"})] = vs
     for sub in _subsets(tuple(c for c in CAUSES if c in candidates)):
         best_of[sub] = ev(ModelSpec(sub, kind))
+        _relevance(best_of[sub], d)
     table = []
     justified: dict[frozenset[str], bool] = {}
     for sub, e in best_of.items():
@@ -262,7 +286,8 @@ def select_causes(
         reasons = []
         if e.fit.implausible:
             reasons.append(
-                "its fit sits on a plausibility bound (" + ", ".join(e.fit.at_bounds) + ")"
+                "its fit sits on a plausibility bound or below a relevance floor ("
+                + ", ".join(e.fit.at_bounds) + ")"
                 + (f": {d.lag_limit_reason}" if c == "sensor_lag" else "")
             )
         if not _supported(cm, a_eff, min_gain_pct):

@@ -23,7 +23,8 @@ finding) torque lag/delay as the record, then the same metrics are computed on b
 
 Score (lower = closer) = sqrt(mean of e_k^2) over the metrics with
 e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, breakaway_torque_nm;
-(sf_sim - sf_meas) / max(sf_meas, 0.05) for the stick fraction; (cv_sim - cv_meas) / 0.05 for period_cv;
+(sf_sim - sf_meas) / max(sf_meas, 0.05) for the stick fraction; (cv_sim - cv_meas) / max(0.05, cv_meas)
+for period_cv;
 bit_speed_w1 itself; a simulation without stick-slip counts e = 1 for every stick-slip metric.
 
 Calibration (the baseline and the extended law alike): three factors on the law - b0 (scale), the
@@ -80,7 +81,8 @@ METRICS = ("stick_slip_hz", "ss", "stick_fraction", "slip_peak_speed_ratio", "br
            "period_cv", "bit_speed_w1", "torque_curve", "loop_width")
 SCORE_DEFINITION = (
     "sqrt(mean of e_k^2) over the metrics: e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, "
-    "breakaway_torque_nm; (sf - sf_meas)/max(sf_meas, 0.05) for stick_fraction; (cv - cv_meas)/0.05 for "
+    "breakaway_torque_nm; (sf - sf_meas)/max(sf_meas, 0.05) for stick_fraction; (cv - cv_meas)/max(0.05, "
+    "cv_meas) for "
     "period_cv; bit_speed_w1 = Wasserstein-1 distance of the bit-speed distributions / measured mean "
     "absolute deviation; torque_curve = RMS difference of the median torque per speed bin and acceleration "
     "branch (slip samples) / (10 % of the measured torque range); loop_width = mean accelerating - "
@@ -233,7 +235,7 @@ def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray,
     e["stick_fraction"] = (sim["stick_fraction"] - meas["stick_fraction"]) / max(meas["stick_fraction"], 0.05)
     if meas.get("period_cv") is not None:
         cv = sim.get("period_cv")
-        e["period_cv"] = 1.0 if cv is None else (cv - meas["period_cv"]) / 0.05
+        e["period_cv"] = 1.0 if cv is None else (cv - meas["period_cv"]) / max(0.05, meas["period_cv"])
     if w_sim is not None:
         mad = float(np.mean(np.abs(w_meas - np.mean(w_meas))))
         e["bit_speed_w1"] = _w1(w_sim, w_meas) / mad if mad > 0 else 0.0
