@@ -39,10 +39,20 @@ class TrivialController(Node):
         self.wob_value = args.wob_value
         self.pub = None if args.no_speed else self.create_publisher(Float64, "top_drive/speed_setpoint", qos)
         self.pub_wob = self.create_publisher(Float64, "wob_setpoint", qos) if args.wob else None
+        self.torque = 0.0
+        if args.timer_hz:  # a use_sim_time timer node: publishes on /clock ticks, not on messages
+            from rclpy.parameter import Parameter
+            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+            self.create_subscription(Float64, "top_drive/torque", self._store, 10)
+            self.create_timer(1.0 / args.timer_hz, lambda: self._on_torque(Float64(data=self.torque)))
         if not args.ignore_references:
             self.create_subscription(Float64, "top_drive/speed_reference", self._on_ref, 10)
             self.create_subscription(Float64, "wob_reference", self._on_wob_ref, 10)
-        self.create_subscription(Float64, "top_drive/torque", self._on_torque, 10)
+        else:
+            self.create_subscription(Float64, "top_drive/torque", self._on_torque, 10)
+
+    def _store(self, msg: Float64) -> None:
+        self.torque = msg.data
 
     def _on_ref(self, msg: Float64) -> None:
         self.ref = msg.data
@@ -72,6 +82,7 @@ def main() -> int:
     ap.add_argument("--stop-after", type=int, default=0)
     ap.add_argument("--answer-first", type=int, default=0)
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--timer-hz", type=float, default=0.0, help="answer from a use_sim_time timer")
     ap.add_argument("--ignore-references", action="store_true", help="subscribe to top_drive/torque only")
     ap.add_argument("--wob-value", type=float, default=None)
     ap.add_argument("--name", default="trivial_controller")

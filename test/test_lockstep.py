@@ -158,6 +158,16 @@ def test_lockstep_waits_for_speed_and_wob_controllers(start_exe, controller, tmp
     assert d["lockstep_timeouts"] == "0" and float(d["wob_setpoint_n"]) == 230e3   # on: the controller's
 
 
+def test_use_sim_time_timer_controller_works(start_exe, controller, tmp_path):
+    """A timer node on sim time (publishes on /clock ticks) is a lock-step controller too; it has
+    no tick at t = 0, so only the t = 0 state times out (counted)."""
+    rec, _ = run_scenario(start_exe, controller, tmp_path, "timer", "--timer-hz", "100",
+                          extra=("-p", "lockstep_timeout_s:=0.3"))
+    d = last_diag(rec)
+    assert d["lockstep_timeouts"] == "1" and d["lockstep_extra_messages"] == "0", d
+    assert [t for t, _ in rec["/top_drive/speed_setpoint"]] == [i * 10_000_000 for i in range(1, 350)]
+
+
 def test_lockstep_timeouts_are_counted_and_a_vanished_controller_is_not_waited_for(
         start_exe, controller, tmp_path):
     rec, log = run_scenario(start_exe, controller, tmp_path, "silent", "--answer-first", "340",
@@ -198,7 +208,8 @@ def test_free_running_warns_once_and_reset_is_an_event(start_exe, tmp_path):
             ex.spin_once(timeout_sec=0.05)
         return pred()
     try:
-        sim = start_exe("sim", "--ros-args", "-p", "real_time_factor:=0.0", "-p", "publish_rate_hz:=20.0")
+        sim = start_exe("sim", "--ros-args", "-p", "real_time_factor:=0.0", "-p", "publish_rate_hz:=20.0",
+                        "-p", "status_period_s:=0.5")
         assert spin_until(lambda: js and pub.get_subscription_count() > 0, 60), Path(sim.log_path).read_text()
         for _ in range(3):
             pub.publish(Float64(data=OMEGA0))
@@ -221,6 +232,7 @@ def test_free_running_warns_once_and_reset_is_an_event(start_exe, tmp_path):
         sim.wait(20)
         text = Path(sim.log_path).read_text()
         assert text.count("closed-loop results are not meaningful") == 1, text
+        assert " | RTF " in text and " | rejected inputs 0" in text and "summary: " in text   # status lines
     finally:
         ex.shutdown()
         node.destroy_node()

@@ -355,3 +355,19 @@ def test_runner_scenario_controller_off_uses_references_and_ends(string_cfg, tmp
     assert samples[-1].steps == 2000 and s.sim.rock_factor[0] == 2.0
     top = np.array([x.top_speed_rad_s for x in samples])
     assert np.all(top == rpm_to_rad_s(120.0))          # the queued 15 rad/s never acted
+
+
+def test_string_config_law_and_operating_point_are_used(string_cfg):
+    """A string config that carries an identified law (optional attribute ``law``) replaces the
+    model's default law; model/beta changes later set that law's hysteresis."""
+    import dataclasses
+
+    from drillsim_ros.model import FlexibleLaw
+
+    law = FlexibleLaw(b0=1234.0)
+    cfg = dataclasses.replace(string_cfg)
+    object.__setattr__(cfg, "law", law)
+    s = RigSession(SessionConfig(), string=cfg)
+    assert s.sim.law is law
+    s.reconfigure(beta1=0.3)
+    assert s.sim.law.b0 == 1234.0 and s.sim.law.beta1 == 0.3 and s.sim.law.b4 == law.b4

@@ -580,3 +580,27 @@ def test_bad_setpoint_flood_is_cheap(start_exe, make_probe):
     log = Path(proc.log_path).read_text()
     assert 2 <= log.count("rejected since the last note") <= 7
     assert proc.poll() is None
+
+
+def test_identified_rig_config_brings_its_law_and_operating_point(start_exe, make_probe):
+    """A string config with an identified law and operating point (the lumped lab rig): the sim
+    starts at that operating point with that law unless told otherwise."""
+    from drillsim_ros.model.config import config_dir, load_string_config
+
+    path = config_dir() / "ufrj_lab_rig.yaml"
+    if not path.exists():
+        pytest.skip("no identified rig config")
+    cfg = load_string_config(path)
+    speed, wob = cfg.operating_point
+    probe = make_probe("/joint_states")
+    proc = start_exe("sim", "--ros-args", "-p", f"string_config:={path}", "-p", "real_time_factor:=5.0")
+    assert wait_for(lambda: probe.diag, 60.0), Path(proc.log_path).read_text()
+    d = probe.diag[-1]
+    assert float(d["speed_setpoint_rad_s"]) == pytest.approx(speed, rel=1e-5)
+    assert float(d["wob_setpoint_n"]) == pytest.approx(wob, rel=1e-5)
+    t, _, eff, _ = probe.joints()
+    ref = Simulator(build_rom(cfg), cfg.law, top_drive=cfg.top_drive)
+    ref.reset(speed, wob)
+    idx = np.round(t / 0.01).astype(int) - 1
+    tr = ref.advance(20 * (idx.max() + 1), record_every=20)
+    np.testing.assert_allclose(eff[:, 1], tr.bit_torque_nm[idx, 0], rtol=0, atol=1e-9)
