@@ -546,9 +546,20 @@ def initial_x(spec: ModelSpec, d: Data, mask: np.ndarray, parent: Fit | None = N
             cand = [[*c, t] for c in cand for t in grid]
     best, best_cost = None, np.inf
     rows = Rows.of(mask, d)
+    # a lag/delay grid is refined briefly from every start: the law parameters inherited from a
+    # lag-free parent can be degenerate (a flattened fraction term) and make the raw cost misleading
+    multistart = "sensor_lag" in spec.causes and len(cand) > 1
+    srows = Rows.of(mask & d.stride_mask, d) if (multistart and d.stride_mask is not None) else rows
     for c in cand:
         xc = np.clip(np.asarray(x + c, float), lo + 1e-9, hi - 1e-9)
-        cost = float(np.sum(residuals(spec, xc, d, rows) ** 2))
+        if multistart:
+            try:
+                rr = least_squares(lambda z: residuals(spec, z, d, srows), xc, bounds=(lo, hi), max_nfev=6)
+                xc, cost = rr.x, float(np.sum(residuals(spec, rr.x, d, rows) ** 2))
+            except ValueError:
+                cost = float(np.sum(residuals(spec, xc, d, rows) ** 2))
+        else:
+            cost = float(np.sum(residuals(spec, xc, d, rows) ** 2))
         if cost < best_cost:
             best, best_cost = xc, cost
     return best
