@@ -37,7 +37,6 @@ setup(
         "ros-jazzy-common-interfaces",
         "numpy>=1.24",
         "scipy>=1.10",
-        "numba>=0.59",
         "mcap>=1.1",
         "zstandard>=0.19",
         "pyyaml>=6",
