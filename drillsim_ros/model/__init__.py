@@ -1,4 +1,4 @@
-"""Physics core: FE string, modal ROM, bit/rock laws, the stepping kernel. numpy/scipy and the compiled C kernel only."""
+"""Physics core: FE string, modal ROM, bit/rock laws, the stepping kernel (numpy/scipy + compiled C)."""
 
 from .analysis import severity, stick_slip_frequency
 from .config import StringConfig, load_string_config, paper_string
