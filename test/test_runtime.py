@@ -371,3 +371,53 @@ def test_string_config_law_and_operating_point_are_used(string_cfg):
     assert s.sim.law is law
     s.reconfigure(beta1=0.3)
     assert s.sim.law.b0 == 1234.0 and s.sim.law.beta1 == 0.3 and s.sim.law.b4 == law.b4
+
+
+def test_lockstep_gate_answers_extras_timeouts_and_disconnects():
+    import threading
+
+    from drillsim_ros.runtime import LockstepGate
+
+    conn = {"speed": True, "wob": True}
+    g = LockstepGate(lambda: dict(conn), lambda: True, timeout_s=0.05, poll_s=0.01, settle_s=0.0)
+    stop = threading.Event()
+    assert g.wait_ready(stop)
+    g.open()
+    g.answer("speed")
+    g.answer("speed")                                  # an extra message
+    g.answer("wob")
+    assert g.wait(stop) and g.extra_messages == 1 and g.timeouts == 0
+    g.open()
+    g.answer("speed")                                  # WOB never answers
+    t0 = time.monotonic()
+    assert not g.wait(stop) and g.timeouts == 1 and g.last_timeout_kinds == ("wob",)
+    assert time.monotonic() - t0 >= 0.05
+    g.open()
+    g.answer("speed")
+    conn["wob"] = False                                # the WOB controller leaves mid-wait
+    assert g.wait(stop) and g.disconnects == 1 and g.timeouts == 1
+    g.open()                                           # now only speed is waited for
+    g.answer("speed")
+    assert g.wait(stop)
+    assert g.counters()["lockstep_periods"] == 4
+    g0 = LockstepGate(lambda: {"speed": False, "wob": False}, lambda: False, min_controllers=0,
+                      settle_s=0.0)
+    assert g0.wait_ready(stop)                         # nothing to wait for: starts at once
+    g1 = LockstepGate(lambda: {"speed": False, "wob": False}, lambda: True, settle_s=0.0)
+    threading.Timer(0.1, stop.set).start()
+    assert not g1.wait_ready(stop)                     # no controller: waits until stopped
+
+
+def test_scenario_end_without_exit_is_emitted_once(string_cfg):
+    from drillsim_ros.runtime import Scenario
+
+    scn = Scenario.from_mapping({"initial": {"speed_rpm": 120.0, "wob_kn": 245.0},
+                                 "phases": [{"duration_s": 0.2}]})
+    events = []
+    r = RigRunner(make_session(string_cfg), Pacer(DT, 0.0), 20, lambda _: None, scenario=scn,
+                  on_event=events.append, exit_at_scenario_end=False)
+    r.start()
+    time.sleep(0.5)
+    assert r.running and r.finished
+    r.stop()
+    assert [e["event"] for e in events].count("end") == 1

@@ -13,7 +13,8 @@ Semantics (the node wires the callables to ROS; see docs/sim_node.md, "Lock-step
   publishers all disappear during a wait is no longer waited for (counted in ``disconnects``).
 - Start: :meth:`wait_ready` blocks until at least ``min_controllers`` kinds are connected and
   ``listening()`` (a state topic has a subscriber), then for ``settle_s`` of wall time (discovery
-  completes both ways), re-checking the condition at the end.
+  completes both ways), re-checking the condition at the end. ``min_controllers`` 0: start after
+  the settle time without any condition.
 
 :meth:`answer` is O(1) and thread-safe (it runs in the subscription callback); the waiting thread is
 woken through a plain lock (cheap) only when the period's answer set becomes complete.
@@ -89,6 +90,8 @@ class LockstepGate:
         return frozenset(k for k, v in self._connected.items() if v)
 
     def _start_condition(self) -> bool:
+        if self.min_controllers == 0:   # nothing to wait for: start at once
+            return True
         return len(self.connected_kinds()) >= self.min_controllers and bool(self._listening_fn())
 
     def wait_ready(self, stop: threading.Event, on_waiting: Callable[[float], None] | None = None) -> bool:

@@ -224,6 +224,7 @@ class RigRunner:
             self.session.reset()
         self._scn_origin_steps = self.session.steps
         self._phase_index = -1
+        self.finished = False
         self._event("reset")
         self._scenario_update()
         self._log("info", f"reset to the initial condition at sim time {self.session.time_ns * 1e-9:.3f} s"
@@ -284,7 +285,7 @@ class RigRunner:
     def _scenario_over(self) -> bool:
         scn = self.scenario
         done = self.session.steps - self._scn_origin_steps
-        if scn is None or done < round(scn.duration_s / self.session.dt_s):
+        if scn is None or self.finished or done < round(scn.duration_s / self.session.dt_s):
             return False
         self._event("end", scenario=scn.name)
         self.finished = True
