@@ -104,7 +104,7 @@ class SimNode(Node):
         self.add_post_set_parameters_callback(self._post_set_parameters)
         self.create_service(Trigger, "~/reset", self._on_reset)
         for level, line in startup_lines(get, self.k, self.session, self.scenario, self.recorder):
-            (self.get_logger().warning if level == "warn" else self.get_logger().info)(line)
+            self._log(level, line)
 
     # -- parameters ------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
