@@ -1,9 +1,16 @@
 """A drilling-rig session: one operating point of the physics core with setpoint validation,
 rolling stick-slip severity, stick/slip state and numerical-health handling (no rclpy).
 
-Threading: :meth:`RigSession.submit_speed` / :meth:`RigSession.submit_wob` may be called from any
-thread (they validate at once and queue good values); :meth:`RigSession.advance` and everything
-else belong to the one stepping thread.
+Threading: :meth:`RigSession.submit` (O(1): validate, count, queue; for subscription callbacks),
+:meth:`RigSession.submit_speed` / :meth:`RigSession.submit_wob` may be called from any thread;
+:meth:`RigSession.advance`, :meth:`RigSession.take_pending`, :meth:`RigSession.command`,
+:meth:`RigSession.reconfigure`, :meth:`RigSession.reset` and everything else belong to the one
+stepping thread.
+
+References. ``speed_reference_rad_s`` / ``wob_reference_n`` are the driller's values (initial
+setpoints, or a scenario's), published with every sample; the runner makes them the setpoints
+while a scenario's controller is off (:meth:`RigSession.command`). ``reset`` returns to the
+initial condition at the current parameters with the statistics cleared.
 
 Setpoints. A good setpoint is queued and applied before the next :meth:`advance`, i.e. it takes
 effect at the first step not yet computed; the top-drive speed setpoint goes through the core's
