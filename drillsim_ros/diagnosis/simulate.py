@@ -18,8 +18,9 @@ finding) torque lag/delay as the record, then the same metrics are computed on b
 - ``torque_curve``: RMS difference of the median torque per speed bin (10 quantile bins of the
   measured slip speeds) and acceleration branch, divided by 10 % of the measured torque range
   (the torque-speed relation the simulated bit actually goes through, loops included);
-- ``loop_width``: mean accelerating minus decelerating median torque over those bins (the
-  hysteresis-like loop, whatever draws it), error divided by max(|measured|, 2 % of the range).
+- ``loop_width``: median over cycles of the mean accelerating minus decelerating torque at equal
+  speed (the hysteresis-like loop, whatever draws it; robust to rock changes inside a cycle), error
+  divided by max(|measured|, 2 % of the range).
 
 Score (lower = closer) = sqrt(mean of e_k^2) over the metrics with
 e = relative error for stick_slip_hz, ss, slip_peak_speed_ratio, breakaway_torque_nm;
@@ -210,10 +211,38 @@ def torque_curve(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, ed
     return out
 
 
-def loop_width(curve: np.ndarray) -> float:
-    """Mean (accelerating - decelerating) median torque over the speed bins both branches cover [N m]."""
-    d = curve[0] - curve[1]
-    return float(np.nanmean(d)) if np.isfinite(d).any() else float("nan")
+def loop_width(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, edges: np.ndarray,
+               guard: int = 3) -> float:
+    """Median over cycles of the cycle's mean (accelerating - decelerating) torque at equal speed [N m].
+
+    Per cycle, over 5 speed bins (every other of ``edges``) that both branches cover; the median over
+    cycles is robust to rock changes inside single cycles (which draw loops of either sign).
+    """
+    from scipy.signal import savgol_filter
+
+    nsg = max(5, round(0.04 / dt_s) | 1)
+    a = savgol_filter(w, nsg, 2, deriv=1, delta=dt_s) if w.size > nsg else np.gradient(w, dt_s)
+    slip = w > STICK_FRACTION * omega_ref
+    ok = slip.copy()
+    for s, e in zip(*runs(slip)):
+        ok[s: min(e, s + guard)] = False
+        ok[max(s, e - guard): e] = False
+    ed = edges[::2] if edges.size > 4 else edges
+    b = np.clip(np.searchsorted(ed, w, side="right") - 1, 0, ed.size - 2)
+    on = stick_onsets(w, omega_ref, STICK_FRACTION)
+    loops = []
+    for c0, c1 in itertools.pairwise(on):
+        sl = slice(c0, c1)
+        okc, bc, ac, Tc = ok[sl], b[sl], a[sl], T[sl]
+        diffs = []
+        for j in range(ed.size - 1):
+            m = okc & (bc == j)
+            up, dn = m & (ac > 0), m & (ac < 0)
+            if up.sum() >= 2 and dn.sum() >= 2:
+                diffs.append(float(np.mean(Tc[up]) - np.mean(Tc[dn])))
+        if diffs:
+            loops.append(float(np.mean(diffs)))
+    return float(np.median(loops)) if loops else float("nan")
 
 
 def _w1(a: np.ndarray, b: np.ndarray) -> float:
@@ -224,6 +253,7 @@ def _w1(a: np.ndarray, b: np.ndarray) -> float:
 def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray,
           curve_sim: np.ndarray | None = None, curve_meas: np.ndarray | None = None,
           torque_range: float = 0.0) -> tuple[float, dict]:
+    """``sim``/``meas`` metric dicts (``loop_width`` inside them), curves from ``torque_curve``."""
     """Score of ``sim`` against ``meas`` (SCORE_DEFINITION); returns (score, per-metric errors)."""
     e: dict[str, float] = {}
     no_ss = sim.get("stick_slip_hz") is None
@@ -243,9 +273,9 @@ def score(sim: dict, meas: dict, w_sim: np.ndarray | None, w_meas: np.ndarray,
         dd = curve_sim - curve_meas
         e["torque_curve"] = (float(np.sqrt(np.nanmean(dd * dd))) / (0.1 * torque_range)
                              if np.isfinite(dd).any() else 1.0)
-        ls, lm = loop_width(curve_sim), loop_width(curve_meas)
-        e["loop_width"] = ((ls - lm) / max(abs(lm), 0.02 * torque_range)
-                           if np.isfinite(ls) and np.isfinite(lm) else 1.0)
+        ls, lm = sim.get("loop_width"), meas.get("loop_width")
+        if ls is not None and lm is not None and np.isfinite(lm):
+            e["loop_width"] = (ls - lm) / max(abs(lm), 0.02 * torque_range) if np.isfinite(ls) else 1.0
     v = np.asarray(list(e.values()), float)
     return float(np.sqrt(np.mean(v * v))), {k: float(x) for k, x in e.items()}
 
@@ -371,8 +401,9 @@ def calibrate_and_score(
     trange = float(np.quantile(T, 0.99) - np.quantile(T, 0.01))
     curve_full = torque_curve(rec.bit_speed_rad_s, T, dt, oref, edges, guard)
     curve_cal = torque_curve(rec.bit_speed_rad_s[:ncal], T[:ncal], dt, oref, edges, guard)
-    meas_full["loop_width"] = loop_width(curve_full)
+    meas_full["loop_width"] = loop_width(rec.bit_speed_rad_s, T, dt, oref, edges, guard)
     meas_cal = dynamics_metrics(rec.bit_speed_rad_s[:ncal], rec.bit_torque_nm[:ncal], dt, oref, guard)
+    meas_cal["loop_width"] = loop_width(rec.bit_speed_rad_s[:ncal], T[:ncal], dt, oref, edges, guard)
     runs_: dict[str, ModelRun] = {}
     traces: dict[str, np.ndarray] = {"measured": rec.bit_speed_rad_s}
     for name, (law, chain, rock) in models.items():
@@ -389,6 +420,7 @@ def calibrate_and_score(
                 if ok[j]:
                     wm, Tm = _measure(ws[:, j], Ts[:, j], _chain, dt)
                     m = dynamics_metrics(wm, Tm, dt, oref, guard)
+                    m["loop_width"] = loop_width(wm, Tm, dt, oref, edges, guard)
                     g["score"], _ = score(m, meas_cal, wm, rec.bit_speed_rad_s[:ncal],
                                           torque_curve(wm, Tm, dt, oref, edges, guard), curve_cal, trange)
                 _grid.append(g)
@@ -413,11 +445,12 @@ def calibrate_and_score(
             continue
         wm, Tm = _measure(ws[:, 0], Ts[:, 0], chain, dt)
         m = dynamics_metrics(wm, Tm, dt, oref, guard)
+        m["loop_width"] = loop_width(wm, Tm, dt, oref, edges, guard)
         sc, errs = score(m, meas_full, wm, rec.bit_speed_rad_s, torque_curve(wm, Tm, dt, oref, edges, guard),
                          curve_full, trange)
         m["bit_speed_w1"] = errs.get("bit_speed_w1")
         m["torque_curve"] = errs.get("torque_curve")
-        m["loop_width"] = loop_width(torque_curve(wm, Tm, dt, oref, edges, guard))
+
         runs_[name] = ModelRun(claw, fac, m, sc, errs, grid, wm)
         traces[name] = wm
     return meas_full, runs_, SimTraces(rec.time_s - rec.time_s[0], traces)
