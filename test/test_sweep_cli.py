@@ -96,6 +96,11 @@ def test_cli_bad_args_subprocess_exit_2(tmp_path):
     (["--monte-carlo", "4", "--b0-cv", "0.1", "--b0-corr-s", "nan"], "b0_corr_s"),
     (["--monte-carlo", "4", "--b0-cv", "0.1", "--seed", "-3"], "seed"),
     (["--model", "reversible", "--monte-carlo", "4", "--b0-cv", "0.1", "--beta1-cv", "0.2"], "hysteretic"),
+    # Monte Carlo options without --monte-carlo were silently ignored (a deterministic map written)
+    (["--seed", "3"], "--seed needs --monte-carlo"), (["--b0-corr-s", "2"], "--b0-corr-s needs"),
+    (["--beta1-cv", "0.2"], "--beta1-cv needs"),
+    # points x samples beyond the run limit: a traceback from the executor, now refused up front
+    (["--rpm", "1:1000:1", "--wob-kn", "0:999:1", "--monte-carlo", "1000", "--b0-cv", "0.1"], "GB"),
 ])
 def test_unmeasurable_or_bad_input_refused(bad, why, tmp_path, capsys):
     args = list(BASE)
@@ -177,3 +182,10 @@ def test_small_job_imports_no_plotting_dask_or_progress_bar(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=exe_env(), capture_output=True, text=True,
                        timeout=120)
     assert p.stdout.splitlines()[-1] == "0 []", p.stdout + p.stderr
+
+
+def test_empty_out_is_refused(tmp_path, capsys, monkeypatch):
+    """``--out ''`` wrote the map into the current directory."""
+    monkeypatch.chdir(tmp_path)
+    assert main([*BASE, "--out", ""]) == 2
+    assert "--out" in capsys.readouterr().err and not (tmp_path / "stability_map.csv").exists()

@@ -62,11 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "interval, mean and 10/90%% quantiles of SS")
     mc.add_argument("--b0-cv", type=float, default=None, metavar="X",
                     help="coefficient of variation of the rock factor on b0 (log-normal, mean 1), [0, 2]")
-    mc.add_argument("--b0-corr-s", type=float, default=5.0, metavar="T",
+    mc.add_argument("--b0-corr-s", type=float, default=None, metavar="T",
                     help="correlation time of the rock process [s], >= 0.2 or inf (constant per run); 5")
-    mc.add_argument("--beta1-cv", type=float, default=0.0, metavar="Y",
+    mc.add_argument("--beta1-cv", type=float, default=None, metavar="Y",
                     help="coefficient of variation of beta1 per sample (hysteretic model), [0, 2]; 0")
-    mc.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    mc.add_argument("--seed", type=int, default=None, metavar="S", help="random seed (default 0)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
                    help="Dask: seconds to reach the scheduler (5)")
@@ -96,8 +96,12 @@ def main(argv: list[str] | None = None) -> int:
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             return _err(parser, f"--{name.replace('_', '-')} must be a positive number of seconds")
-    if args.monte_carlo is None and any(x is not None for x in (args.b0_cv,)):
-        return _err(parser, "--b0-cv needs --monte-carlo N")
+    if args.monte_carlo is None:  # Monte Carlo options alone would be silently ignored: refuse them
+        for flag in ("b0_cv", "b0_corr_s", "beta1_cv", "seed"):
+            if getattr(args, flag) is not None:
+                return _err(parser, f"--{flag.replace('_', '-')} needs --monte-carlo N")
+    if not args.out.strip():
+        return _err(parser, "--out must name a directory")
     if args.monte_carlo is not None and args.b0_cv is None:
         return _err(parser, "--monte-carlo needs --b0-cv X (use 0 for deterministic rock)")
 
@@ -121,10 +125,16 @@ def main(argv: list[str] | None = None) -> int:
                          settle_time_s=args.settle, string_config=args.string_config).validate()
         check_measurable(spec)  # also loads the string YAML: a bad file exits 2 here
         if args.monte_carlo is not None:
-            from .montecarlo import MonteCarloSpec
+            from .montecarlo import MAX_RUNS, MonteCarloSpec
 
-            mc = MonteCarloSpec(n_samples=args.monte_carlo, b0_cv=args.b0_cv, b0_corr_s=args.b0_corr_s,
-                                beta1_cv=args.beta1_cv, seed=args.seed).validate(spec)
+            mc = MonteCarloSpec(n_samples=args.monte_carlo, b0_cv=args.b0_cv,
+                                b0_corr_s=5.0 if args.b0_corr_s is None else args.b0_corr_s,
+                                beta1_cv=args.beta1_cv or 0.0, seed=args.seed or 0).validate(spec)
+            runs = rpm.size * wob.size * mc.n_samples
+            if runs > MAX_RUNS:  # refused before any work: the per-run arrays alone need ~17 B a run
+                raise ValueError(f"{rpm.size * wob.size} points x {mc.n_samples} samples = {runs} runs "
+                                 f"exceed the limit of {MAX_RUNS} (result arrays alone would need "
+                                 f"~{runs * 17 / 1e9:.1f} GB); use fewer points or samples")
     except (GridError, ValueError) as e:
         return _err(parser, str(e))
     out = Path(args.out)
