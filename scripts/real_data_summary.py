@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     if sim:
         rig = sim["rig"]
         L += [f"Rig: **{rig['source']}**" + (f" (`{Path(rig['config']).name}` next to this report)"
-                                             if rig.get("config") else "") + ". " + rig.get("why", ""), ""]
+                                             if rig.get("config") else "") + ". Why: " + rig.get("why", "")
+              + ".", ""]
         L += ["| metric | measured | baseline | extended |", "|---|---|---|---|"]
         for k in sim["metrics"]:
             L.append(f"| {k} | {_fmt(sim['measured'].get(k))} | {_fmt(sim['baseline'].get(k))} | "

@@ -442,8 +442,9 @@ def _simulation_level(rec, rec_in, seg, d, sel, opts, omega_in, wob_in, b0_t, ho
         "score_reduction_pct": (100.0 * (sb - se) / sb) if math.isfinite(sb) and sb > 0 and math.isfinite(se)
         else None,
         "calibration": ("factors on b0, the fraction-term amplitude (b2) and its speed stretch on a "
-                        "5 x 5 x 5 grid, then 3 x 3 x 3 finer, minimising the score on the first 100 s; "
-                        "metrics and score then on the whole record; the baseline the same way"),
+                        "5 x 5 x 5 grid, then 3 x 3 x 3 finer, minimising the score on the first "
+                        f"{meas.get('calibration_window_s', 0.0):.3g} s; metrics and score then on the whole "
+                        "record; the baseline the same way"),
         "note": note,
     }
     return sim, traces

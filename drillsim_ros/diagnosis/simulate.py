@@ -394,6 +394,7 @@ def calibrate_and_score(
     ncal = min(n, max(round(cal_s / dt), 1))
     meas_full = dynamics_metrics(rec.bit_speed_rad_s, rec.bit_torque_nm, dt, oref, guard)
     meas_full["bit_speed_w1"] = 0.0
+    meas_full["calibration_window_s"] = ncal * dt
     meas_full["torque_curve"] = 0.0
     ws_slip = rec.bit_speed_rad_s[rec.bit_speed_rad_s > STICK_FRACTION * oref]
     edges = np.quantile(ws_slip, np.linspace(0.0, 1.0, 11)) if ws_slip.size > 20 else np.array([0.0, 1.0])

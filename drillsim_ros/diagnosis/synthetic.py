@@ -139,15 +139,16 @@ def _simulate(rom, law: BitRockLaw, omega: float, wob: float, warmup_s: float, d
     sim.reset(0.0, wob)  # start-up from rest: the bit sticks first, then the stick-slip limit cycle
     sim.set_setpoints(omega_set_rad_s=omega)
     sim.advance(round(warmup_s / DT_S))
-    chunk = round(CHUNK_S / DT_S)
-    n_chunks = int(np.ceil(duration_s / CHUNK_S))
+    # a whole number of output blocks per chunk (~0.1 s), so the block averages never straddle chunks
+    chunk = chain.block * max(1, round(CHUNK_S / (DT_S * chain.block)))
+    n_chunks = int(np.ceil(duration_s / (chunk * DT_S)))
     outs: list[list[np.ndarray]] = [[], [], [], [], []]
     T_hist = np.zeros(0)
     timing = chain.tau_s or chain.delay_s
     keep = int(np.ceil((chain.delay_s + 10 * chain.tau_s) / DT_S)) + 2 if timing else 0
     y_last = None
     for c in range(n_chunks):
-        f = 1.0 if rock is None else float(rock[c])
+        f = 1.0 if rock is None else float(rock[min(int(c * chunk * DT_S / CHUNK_S), rock.size - 1)])
         sim.set_rock_factor(f)
         tr = sim.advance(chunk, record_every=1)
         w = tr.bit_speed_rad_s[:, 0]
