@@ -140,9 +140,21 @@ def main(argv: list[str] | None = None) -> int:
         L += ["", f"Score: {sim['score_definition']}", ""]
     else:
         L += [f"Skipped: {r.get('simulation_skipped')}.", ""]
+    L += ["## Reading", ""]
+    loop = (sim or {}).get("measured", {}).get("loop_width")
+    if loop is not None and "hysteresis" not in r["causes"]:
+        L.append(
+            f"- The record shows a loop: at equal bit speed the torque is {loop:.2g} N m higher while the "
+            f"bit "
+            "accelerates than while it decelerates (median over cycles), roughly constant over the speed "
+            "range. "
+            "No admissible candidate explains it: Eq. 13's loop scales with the fraction term and shrinks "
+            "with "
+            f"speed, and a torque-channel lag large enough to draw it exceeds the plausibility limit "
+            f"({inp['lag_limit_s']:.3g} s = 5 % of the cycle). It is listed above as unexplained residual "
+            "structure, not forced into a cause."
+        )
     L += [
-        "## Reading",
-        "",
         "- The rig's torques are three to four orders of magnitude below the paper's field string and its "
         "motor speed varies: the paper's string does not describe it. The simulation level therefore runs "
         "on a "
