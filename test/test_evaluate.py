@@ -283,3 +283,85 @@ def test_commands_domains_and_run_names():
         os.environ["ROS_DOMAIN_ID"] = saved
     assert _slug(parse_command("python -m drillsim_ros soft_torque")) == "soft_torque"
     assert _slug(parse_command(f"{USER} --pidfile /tmp/p")) == "user_controller"
+
+
+# -- hostile controllers and arguments (issue 8 follow-up: adversarial run on evaluate) -------------
+def test_runner_caps_a_chatty_controllers_log_and_kills_escaped_grandchildren(tmp_path, monkeypatch):
+    """A controller printing without end fills no disk (log capped, the rest drained and counted);
+    a grandchild that left the process group (setsid + double fork) is found and killed."""
+    from drillsim_ros.evaluate import runner
+
+    monkeypatch.setattr(runner, "LOG_CAP_BYTES", 100_000)
+    pidfile = tmp_path / "gc.pid"
+    escape = tmp_path / "escape.py"
+    escape.write_text(
+        "import os, sys, time\n"
+        "if os.fork() == 0:\n"
+        "    os.setsid()\n"
+        "    if os.fork() == 0:\n"
+        f"        open({str(pidfile)!r}, 'w').write(str(os.getpid())); time.sleep(600)\n"
+        "    os._exit(0)\n"
+        "while True:\n"
+        "    sys.stdout.write('x' * 4096 + '\\n')\n")
+    sim = [sys.executable, "-c", "import time; time.sleep(3.0)"]
+    oc = runner.run_scenario_processes(sim, [[sys.executable, str(escape)]], tmp_path / "r",
+                                       domain_id=150, timeout_s=60.0)
+    log = tmp_path / "r.ctl1.log"
+    assert log.stat().st_size < 100_000 + 200 and "log capped" in log.read_text()[-200:]
+    assert oc.ok and "bytes beyond" in oc.error and "stray" in oc.error, oc.error
+    gc = int(pidfile.read_text())
+    assert not Path(f"/proc/{gc}").exists() or "Z" in Path(f"/proc/{gc}/stat").read_text().split()[2]
+
+
+def _evaluate_main(*args: str) -> tuple[int, str]:
+    import contextlib
+    import io
+
+    from drillsim_ros.evaluate.cli import main
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main(list(args))
+    return code, err.getvalue()
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--timeout-s", "0"], "--timeout-s"), (["--timeout-s", "nan"], "--timeout-s"),
+    (["--domain-id", "-1"], "--domain-id"), (["--domain-id", "99999"], "--domain-id"),
+    (["--json", "/proc"], "is a directory"), (["--json", "/proc/x/y.json"], "--json"),
+    (["--sim-param", ":=3"], "NAME:=VALUE")])
+def test_evaluate_refuses_bad_arguments_before_running(tmp_path, extra, needle):
+    code, err = _evaluate_main("--controller", "python -c pass", "--scenario", "paper_rig",
+                               "--out", str(tmp_path / "out"), *extra)
+    assert code == 2 and needle in err, err
+    assert not list((tmp_path / "out").glob("*.log"))   # nothing was started
+
+
+def test_evaluate_never_overwrites_earlier_results_silently(tmp_path):
+    (tmp_path / "scorecard.json").write_text("{}")
+    code, err = _evaluate_main("--controller", "python -c pass", "--out", str(tmp_path))
+    assert code == 2 and "already holds results" in err and "--overwrite" in err, err
+    assert (tmp_path / "scorecard.json").read_text() == "{}"
+
+
+def test_evaluate_refuses_a_scenario_too_long_to_run(tmp_path):
+    scn = tmp_path / "long.yaml"
+    scn.write_text("initial: {speed_rpm: 120.0, wob_kn: 245.0}\nphases:\n  - {duration_s: 1.0e+12}\n")
+    code, err = _evaluate_main("--controller", "python -c pass", "--scenario", str(scn),
+                               "--out", str(tmp_path / "out"))
+    assert code == 2 and "lasts 1e+12 s" in err, err
+
+
+def test_a_phase_the_run_did_not_finish_has_no_ss():
+    """A run stopped early (timeout, crash): the partial phase's SS over 0.17 s must not read as a result."""
+    from drillsim_ros.evaluate.cli import _mark_incomplete
+    from drillsim_ros.runtime.scenario import Scenario
+
+    scn = Scenario.from_mapping({"initial": {"speed_rpm": 120.0, "wob_kn": 245.0},
+                                 "phases": [{"name": "a", "duration_s": 10.0},
+                                            {"name": "b", "duration_s": 10.0}]})
+    phases = [{"name": "a", "duration_s": 10.0, "ss": 1.2, "time_to_suppress_s": None},
+              {"name": "b", "duration_s": 0.17, "ss": 1e-6, "time_to_suppress_s": 0.1}]
+    a, b = _mark_incomplete(phases, scn)
+    assert a["complete"] and a["ss"] == 1.2
+    assert not b["complete"] and b["ss"] is None and b["time_to_suppress_s"] is None

@@ -882,3 +882,25 @@ def test_undecodable_message_is_a_recording_error(tmp_path: Path):
     rec.close()
     with pytest.raises(RecordingError, match="not a valid sensor_msgs/msg/JointState"):
         list(read_messages(p))
+
+
+# -- adversarial follow-up (issue 8): damage that used to escape as MemoryError / a stray file ------
+def test_damaged_message_index_length_is_a_recording_error_not_memory_error(tmp_path: Path, recorded: Path):
+    """A finished file whose message-index length field is corrupted (a huge number) made the
+    indexed reader ask for petabytes (MemoryError traceback in replay); now a RecordingError that
+    names the damage and points to --recover."""
+    data = recorded.read_bytes()
+    off = next(o for o, op in _top_records(data) if op == 0x07)  # a MESSAGE_INDEX record
+    bad = _damaged_copy(tmp_path, recorded, "badindex", off + 1, b"\xff" * 7 + b"\x00")
+    with pytest.raises(RecordingError, match="past the end of the file"):
+        list(read_raw_all(bad))
+
+
+def test_recover_into_a_directory_writes_inside_it(tmp_path: Path, recorded: Path):
+    """``recover IN DIR`` wrote ``DIR.part`` beside the directory (then failed or left it behind);
+    now a timestamped file inside DIR, named in the report."""
+    d = tmp_path / "outdir"
+    d.mkdir()
+    rep = recover(recorded, d)
+    assert Path(rep.output).parent == d and Path(rep.output).is_file()
+    assert not (tmp_path / "outdir.part").exists() and [p.name for p in tmp_path.iterdir()] == ["outdir"]

@@ -160,7 +160,8 @@ def test_replay_topic_filter_loop_and_clock_rate(recording: Path, listener: List
 def test_bad_arguments_exit_2(recording: Path, tmp_path: Path, capsys):
     for argv in ([], [str(recording), "--rate", "0"], [str(recording), "--rate", "nan"],
                  [str(tmp_path / "missing.mcap")], [str(recording), "--bogus"],
-                 [str(recording), "--clock-hz", "-1"]):
+                 [str(recording), "--clock-hz", "-1"], [str(recording), "--delay", "inf"],  # hung
+                 [str(recording), "--ros-args", "-p", "foo"]):  # was an RCLInvalidROSArgsError traceback
         with pytest.raises(SystemExit) as exc:
             replay.main(argv)
         assert exc.value.code == 2, argv
@@ -214,3 +215,23 @@ def test_replay_of_non_ros_mcap_warns_and_exits_1(start_exe, tmp_path: Path):
         log = proc.log_path.read_text()
         assert "Traceback" not in log, log
     assert "no ROS 2 (CDR) topic" in (tmp_path / "exe0_replay.log").read_text()
+
+
+def test_replay_does_not_publish_bytes_that_are_not_the_recorded_type(start_exe, tmp_path: Path):
+    """An MCAP from another tool whose ros2msg/cdr channel holds garbage bytes was republished as
+    if valid (exit 0); now that topic is refused with the reason and replay exits 1."""
+    from mcap.writer import Writer
+
+    p = tmp_path / "garbage_cdr.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        cid = w.register_channel("/bit/speed", "cdr",
+                                 w.register_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data"))
+        for i in range(10):
+            w.add_message(cid, log_time=i * 1000, publish_time=i * 1000, data=b"\x00\x01")
+        w.finish()
+    proc = start_exe("replay", str(p), "--rate", "1000")
+    assert proc.wait(60) == 1
+    log = proc.log_path.read_text()
+    assert "not valid std_msgs/msg/Float64" in log and "Traceback" not in log, log

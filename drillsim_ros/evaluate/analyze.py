@@ -34,8 +34,14 @@ def analyze(paths: list[Path], out: Path | None, json_path: Path | None = None,
                              "lockstep_timeouts": run.lockstep_timeouts, "wall_s": None, "mcap": str(p),
                              "complete": run.complete, "sim_time_s": round(float(run.time_s[-1]), 6),
                              "phases": score(run)})
+        notes = []
         if not run.complete:
-            card["runs"][-1]["error"] = "unfinished recording (.part): complete chunks analysed"
+            notes.append("unfinished recording (.part): complete chunks analysed")
+        cut = [ph["name"] for ph in card["runs"][-1]["phases"] if not ph.get("complete", True)]
+        if cut:
+            notes.append(f"the recording ends inside phase {cut[-1]!r} (no later phase or end event): "
+                         "no SS for it")
+        card["runs"][-1]["error"] = "; ".join(notes) or None
         if out is not None and figures:
             out.mkdir(parents=True, exist_ok=True)
             figs[str(i)] = write_figure(run, out / f"{Path(p).stem}.png", Path(p).name).name
@@ -62,6 +68,18 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     from .data import AnalysisError
 
+    try:  # outputs first: never compute for minutes and then fail on an unwritable --json/--out
+        from .cli import _check_writable_dir
+
+        if args.out is not None:
+            _check_writable_dir(args.out, "--out")
+        if args.json is not None:
+            if args.json.is_dir():
+                raise ValueError(f"--json {args.json}: is a directory")
+            _check_writable_dir(args.json.parent, "--json")
+    except ValueError as exc:
+        print(f"analyze: {exc}", file=sys.stderr)
+        return 2
     try:
         card = analyze(args.mcap, args.out, args.json, figures=not args.no_figures)
     except (AnalysisError, OSError) as exc:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import signal
 import sys
@@ -50,7 +51,43 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID for the runs (default: a random private one per run)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNGs")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier evaluation in --out (refused without it)")
     return p
+
+
+MAX_SCENARIO_S = 86_400.0  # one day of sim time: beyond it a lock-step run is no test but a hang
+DOMAIN_ID_MAX = 232        # FastDDS' default port mapping (see runner.DOMAIN_RANGE)
+
+
+def _check_writable_dir(d: Path, what: str) -> None:
+    """Create ``d`` and probe that a file can be written in it; ValueError naming ``what``."""
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / ".evaluate.write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"{what} {d}: {exc.strerror or exc}") from None
+
+
+def _check_outputs(out: Path, json_path: Path | None, overwrite: bool) -> None:
+    """Outputs checked before any run (never lose a finished run to an unwritable --json), and the
+    results of an earlier evaluation in ``out`` are never replaced silently."""
+    _check_writable_dir(out, "--out")
+    if json_path is not None:
+        if json_path.is_dir():
+            raise ValueError(f"--json {json_path}: is a directory")
+        _check_writable_dir(json_path.parent, "--json")
+    if not overwrite:
+        old = sorted(q.name for q in out.iterdir()
+                     if q.name in ("scorecard.json", "report.md") or q.suffix == ".mcap"
+                     or q.name.endswith(".mcap.part"))
+        if json_path is not None and json_path.exists():
+            old.append(str(json_path))
+        if old:
+            raise ValueError(f"--out {out} already holds results ({', '.join(old[:4])}"
+                             f"{', ...' if len(old) > 4 else ''}); choose a new --out or pass --overwrite")
 
 
 def _slug(argv: list[str]) -> str:
@@ -75,8 +112,10 @@ class _Terminated(KeyboardInterrupt):
 def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_path: Path | None = None,
                    timeout_s: float | None = None, sim_params: list[str] = (),  # type: ignore[assignment]
                    domain_id: int | None = None, figures: bool = True,
-                   companions: list[str] = ()) -> tuple[dict[str, Any], int]:  # type: ignore[assignment]
-    """Run, score and report; returns (scorecard dict, exit code). ValueError on bad input."""
+                   companions: list[str] = (),  # type: ignore[assignment]
+                   overwrite: bool = True) -> tuple[dict[str, Any], int]:
+    """Run, score and report; returns (scorecard dict, exit code). ValueError on bad input (before
+    any process is started)."""
     from ..runtime.scenario import Scenario
     from .data import AnalysisError, load_run
     from .report import score, write_comparison_figure, write_figure, write_markdown
@@ -86,9 +125,16 @@ def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_pat
     argvs = [parse_command(c) for c in controllers]
     extra = [parse_command(c) for c in companions]
     for sp in sim_params:
-        if ":=" not in sp:
+        if ":=" not in sp or not sp.split(":=", 1)[0].strip():
             raise ValueError(f"--sim-param {sp!r}: expected NAME:=VALUE")
-    out.mkdir(parents=True, exist_ok=True)
+    if scn.duration_s > MAX_SCENARIO_S:
+        raise ValueError(f"scenario {scn.name!r} lasts {scn.duration_s:g} s of sim time, more than the "
+                         f"{MAX_SCENARIO_S:g} s evaluate runs")
+    if timeout_s is not None and not (math.isfinite(timeout_s) and timeout_s > 0):
+        raise ValueError(f"--timeout-s must be a positive number of seconds, got {timeout_s}")
+    if domain_id is not None and not 0 <= domain_id <= DOMAIN_ID_MAX:
+        raise ValueError(f"--domain-id must be in [0, {DOMAIN_ID_MAX}], got {domain_id}")
+    _check_outputs(out, json_path, overwrite)
     json_path = json_path or out / "scorecard.json"
     limit = timeout_s if timeout_s is not None else 60.0 + 2.0 * scn.duration_s
     scenario_file = str(Path(scn.source).resolve()) if scn.source else scenario
@@ -129,7 +175,7 @@ def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_pat
             entry["ok"] = False
             entry["error"] = "; ".join(x for x in (entry["error"], f"no scorecard: {exc}") if x)
             continue
-        entry["phases"] = score(run)
+        entry["phases"] = _mark_incomplete(score(run), scn)
         entry["lockstep_timeouts"] = run.lockstep_timeouts
         entry["sim_time_s"] = round(float(run.time_s[-1]), 6)
         entry["real_time_factor"] = round(entry["sim_time_s"] / oc.wall_s, 2) if oc.wall_s > 0 else None
@@ -154,6 +200,18 @@ def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_pat
     return card, code
 
 
+def _mark_incomplete(phases: list[dict[str, Any]], scn: Any) -> list[dict[str, Any]]:
+    """A phase the recording does not cover to its end (the run stopped early) gets
+    ``complete: false`` and no SS / time to suppress: a number over a fraction of the phase would
+    read as the controller's result."""
+    tol = 0.05  # s: > a few control periods at any publish rate the sim accepts
+    for ph, want in zip(phases, scn.phases):
+        ph["complete"] = bool(ph.get("complete", True) and ph["duration_s"] >= want.duration_s - tol)
+        if not ph["complete"]:
+            ph.update(ss=None, time_to_suppress_s=None)
+    return phases
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
 
@@ -167,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         card, code = run_evaluation(args.controller, args.scenario, args.out, json_path=args.json,
                                     timeout_s=args.timeout_s, sim_params=args.sim_param,
                                     domain_id=args.domain_id, figures=not args.no_figures,
-                                    companions=args.companions)
+                                    companions=args.companions, overwrite=args.overwrite)
     except (ValueError, OSError) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)
         return 2

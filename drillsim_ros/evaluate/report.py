@@ -13,10 +13,24 @@ __all__ = ["score", "write_comparison_figure", "write_figure", "write_markdown"]
 
 
 def score(run: RunData) -> list[dict[str, Any]]:
-    """Per-phase scorecard entries of a recording (metrics.phase_metrics for each data.segments)."""
-    return [phase_metrics(seg, run.time_s, run.bit_speed_rad_s, run.top_speed_rad_s,
-                          run.surface_torque_nm, run.speed_reference_rad_s, run.bit_torque_nm)
-            for seg in segments(run)]
+    """Per-phase scorecard entries of a recording (metrics.phase_metrics for each data.segments).
+
+    A scenario phase that no later phase/reset/end event closes (the run stopped inside it: timeout,
+    crash, Ctrl-C) gets ``complete: false`` and no SS or time to suppress: a number over a fraction
+    of the phase would read as the controller's result. Phases of a plain recording are complete.
+    """
+    marks = [float(ts) for ev in run.events if ev.get("event") in ("phase", "reset", "end")
+             and isinstance(ts := ev.get("sim_time_s"), (int, float)) and math.isfinite(ts)]
+    scenario = any(ev.get("event") == "phase" for ev in run.events)
+    out = []
+    for seg in segments(run):
+        ph = phase_metrics(seg, run.time_s, run.bit_speed_rad_s, run.top_speed_rad_s,
+                           run.surface_torque_nm, run.speed_reference_rad_s, run.bit_torque_nm)
+        ph["complete"] = not scenario or any(ts > seg.start_s + 1e-9 for ts in marks)
+        if not ph["complete"]:
+            ph.update(ss=None, time_to_suppress_s=None)
+        out.append(ph)
+    return out
 
 
 def _shade(ax, run: RunData) -> None:

@@ -18,6 +18,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,6 +69,8 @@ class ChildSpec:
     argv: list[str]
     log: Path
     proc: subprocess.Popen | None = None
+    pump: threading.Thread | None = None
+    dropped_bytes: int = 0
 
 
 @dataclass
@@ -80,8 +83,13 @@ class RunOutcome:
     interrupted: bool = False
 
 
+LOG_CAP_BYTES = 20_000_000  # per child log; the rest of a chatty child's output is drained and counted
+RUN_MARK = "DRILLSIM_EVALUATE_RUN"  # environment tag of every process of one run (found in /proc at stop)
+
+
 def _env(domain_id: int) -> dict[str, str]:
     env = dict(os.environ)
+    env[RUN_MARK] = f"{os.getpid()}-{time.monotonic_ns()}"
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_STATIC_PEERS", None)
@@ -91,14 +99,63 @@ def _env(domain_id: int) -> dict[str, str]:
     return env
 
 
-def _start(c: ChildSpec, env: dict[str, str]) -> None:
-    fh = open(c.log, "wb")  # the child keeps its own descriptor
-    try:
-        c.proc = subprocess.Popen(c.argv, env=env, stdout=fh, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, start_new_session=True,
-                                  preexec_fn=_child_setup)
-    finally:
-        fh.close()
+def _pump(c: ChildSpec, src, cap: int) -> None:
+    """Copy the child's output into its log up to ``cap`` bytes, then drain (and count) the rest, so
+    a child printing megabytes per second can neither fill the disk nor block on a full pipe."""
+    kept = 0
+    with open(c.log, "wb") as fh, src:
+        while chunk := src.read1(65536):
+            if kept < cap:
+                part = chunk[:cap - kept]
+                fh.write(part)
+                kept += len(part)
+                c.dropped_bytes += len(chunk) - len(part)
+                if kept >= cap:
+                    fh.write(f"\n[evaluate: log capped at {cap} bytes; further output dropped]\n".encode())
+                fh.flush()
+            else:
+                c.dropped_bytes += len(chunk)
+
+
+def _start(c: ChildSpec, env: dict[str, str], log_cap_bytes: int | None = None) -> None:
+    c.log.write_bytes(b"")  # the log exists (and --out is writable) before the child runs
+    c.proc = subprocess.Popen(c.argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL, start_new_session=True,
+                              preexec_fn=_child_setup)
+    c.pump = threading.Thread(target=_pump, args=(c, c.proc.stdout, log_cap_bytes or LOG_CAP_BYTES),
+                              daemon=True,
+                              name=f"log {c.label}")
+    c.pump.start()
+
+
+def _marked_pids(mark: str) -> list[int]:
+    """Processes (Linux /proc) whose environment holds ``RUN_MARK=mark``: every descendant of a run,
+    also one that left its process group (setsid, double fork) and was re-parented to init."""
+    needle = f"{RUN_MARK}={mark}".encode()
+    me = os.getpid()
+    pids = []
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            if int(d.name) != me and needle in (d / "environ").read_bytes().split(b"\0"):
+                pids.append(int(d.name))
+        except (OSError, ValueError):
+            continue
+    return pids
+
+
+def kill_marked(mark: str, wait_s: float = 3.0) -> list[int]:
+    """SIGKILL every process tagged ``mark`` (escaped grandchildren) until none is left or ``wait_s``
+    passed; returns the pids found."""
+    found: list[int] = []
+    end = time.monotonic() + wait_s
+    while (pids := _marked_pids(mark)) and time.monotonic() < end:
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+            if pid not in found:
+                found.append(pid)
+        time.sleep(0.05)
+    return found
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:
@@ -167,11 +224,13 @@ def run_scenario_processes(sim_argv: list[str], controllers: list[list[str]], lo
             rc = sim.proc.poll()
             if rc is not None:
                 if rc != 0:
+                    _drain(sim)
                     error = f"sim exited with code {rc}: {_tail(sim.log)}"
                 break
             dead = [c for c in ctls if c.proc.poll() is not None]
             if dead:
                 c = dead[0]
+                _drain(c)
                 error = (f"{c.label} ({shlex.join(c.argv)}) exited with code {c.proc.returncode} before the "
                          f"scenario ended: {_tail(c.log)}")
                 break
@@ -183,11 +242,37 @@ def run_scenario_processes(sim_argv: list[str], controllers: list[list[str]], lo
     except KeyboardInterrupt:
         stop([sim], grace_s=10.0)
         stop(ctls, grace_s=3.0)
+        _finish(env, [sim, *ctls])
         raise
     except OSError as exc:
         error = f"cannot start {exc.filename or 'a child process'}: {exc.strerror or exc}"
     wall = time.monotonic() - t0
     stop([sim], grace_s=10.0)
     stop(ctls, grace_s=5.0)
+    strays = _finish(env, [sim, *ctls])
+    if strays:
+        note = (f"killed {len(strays)} stray process(es) the controller(s) left outside their process "
+                f"group (pids {', '.join(map(str, strays[:10]))})")
+        error = f"{error}; {note}" if error else f"warning: {note}"
+    for c in (sim, *ctls):
+        if c.dropped_bytes:
+            note = (f"{c.label} printed {c.dropped_bytes} bytes beyond the {LOG_CAP_BYTES}-byte cap of "
+                    f"{c.log.name} (dropped)")
+            error = f"{error}; {note}" if error else f"warning: {note}"
     src = sim.proc.returncode if sim.proc is not None else None
-    return RunOutcome(ok=error is None, error=error, wall_s=wall, sim_returncode=src, children=[sim, *ctls])
+    ok = error is None or error.startswith("warning: ")
+    return RunOutcome(ok=ok, error=error, wall_s=wall, sim_returncode=src, children=[sim, *ctls])
+
+
+def _drain(c: ChildSpec) -> None:
+    if c.pump is not None:
+        c.pump.join(timeout=2.0)  # the log holds the dead child's last words before they are quoted
+
+
+def _finish(env: dict[str, str], children: list[ChildSpec]) -> list[int]:
+    """Kill what escaped the process groups, then let the log pumps reach the end of their pipes."""
+    strays = kill_marked(env[RUN_MARK]) if sys.platform.startswith("linux") else []
+    for c in children:
+        if c.pump is not None:
+            c.pump.join(timeout=5.0)
+    return strays

@@ -79,6 +79,8 @@ def _validate(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
         p.error(f"--clock-hz must be >= 0, got {a.clock_hz}")
     if not a.delay >= 0 or not a.wait_timeout >= 0:
         p.error("--delay and --wait-timeout must be >= 0")
+    if not a.delay < float("inf"):
+        p.error("--delay must be finite")
     if not Path(a.file).is_file():
         p.error(f"no such file: {a.file}")
 
@@ -92,7 +94,7 @@ def _recover(src: str, dst: str) -> int:
         print(f"recover failed: {exc}", file=sys.stderr)
         return 1
     lines = rep.lines()
-    lines[0] += f" -> {dst}"
+    lines[0] += f" -> {rep.output or dst}"
     print("\n".join(lines))
     if rep.damaged:
         print(f"WARNING: {src} was damaged; see DAMAGE/LOST above ({rep.lost_messages} messages known lost"
@@ -127,6 +129,8 @@ class Player:
             selected = [t for t in selected if t != CLOCK_TOPIC]
         self.topics = selected
         self.publishers = {}
+        self.classes: dict[str, type] = {}
+        self.checked: set[str] = set()  # topics whose first message decoded as its type
         self.skipped: dict[str, str] = {}
         for t in selected:
             info = infos[t]
@@ -142,6 +146,7 @@ class Player:
             profiles = qos_from_yaml(info.offered_qos_profiles)
             qos = profiles[0] if profiles else 10
             self.publishers[t] = node.create_publisher(cls, t, qos)
+            self.classes[t] = cls
         for t, why in self.skipped.items():
             node.get_logger().warning(f"not replaying {t}: {why} (not a ROS 2 CDR topic)")
         if not self.publishers:
@@ -173,6 +178,23 @@ class Player:
         from ..recording import ScanResult, read_raw
         self.scan = ScanResult()
         return read_raw(self.path, list(self.publishers), result=self.scan)
+
+    def _decodes(self, m: RawMessage) -> bool:
+        """Whether a topic's first message is a valid message of its type (a recording from another
+        tool can hold bytes that are not); a topic that fails is not replayed (counted a problem)."""
+        from rclpy.serialization import deserialize_message
+
+        t = m.channel.topic
+        try:
+            deserialize_message(m.data, self.classes[t])
+        except Exception as exc:  # rclpy raises RMWError (RuntimeError) or others for bad bytes
+            why = f"its messages are not valid {m.channel.msg_type} ({str(exc).splitlines()[0][:120]})"
+            self.skipped[t] = why
+            self.publishers.pop(t, None)
+            self.node.get_logger().error(f"not replaying {t}: {why}")
+            return False
+        self.checked.add(t)
+        return True
 
     def problems(self) -> list[str]:
         """Why this replay is not of a whole, finished recording (empty if it is)."""
@@ -229,6 +251,8 @@ class Player:
                         self.clock_pub.publish(c)
                         last_clock = ct
                 pub = self.publishers.get(m.channel.topic)
+                if pub is not None and m.channel.topic not in self.checked and not self._decodes(m):
+                    pub = None
                 if pub is not None:
                     pub.publish(m.data)
                     self.counts[m.channel.topic] += 1
@@ -245,7 +269,11 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.utilities import remove_ros_args
 
     parser = build_parser()
-    args = parser.parse_args(remove_ros_args(["replay", *argv])[1:])
+    try:
+        rest = remove_ros_args(["replay", *argv])[1:]
+    except Exception as exc:  # rclpy's RCLInvalidROSArgsError (not importable without rclpy internals)
+        parser.error(f"invalid --ros-args: {str(exc).split(', at ')[0]}")
+    args = parser.parse_args(rest)
     _validate(parser, args)
     if args.recover:
         return _recover(*args.recover)

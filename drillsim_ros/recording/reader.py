@@ -21,6 +21,7 @@ validation, ``make_reader`` for the summary and for files we did not write). Kep
 
 from __future__ import annotations
 
+import io
 import itertools
 import mmap
 import os
@@ -522,8 +523,13 @@ def _chunk_messages(fh: Any, ci: ChunkIndex, wanted: dict[int, ChannelInfo]
     """
     import numpy as np
 
+    size = os.fstat(fh.fileno()).st_size
+    if ci.chunk_length < 9 or ci.chunk_start_offset + ci.chunk_length > size:
+        raise RecordingError(f"chunk at offset {ci.chunk_start_offset} runs past the end of the file")
+    # the chunk record is read whole (its indexed length, bounded by the file): a damaged length
+    # field inside it then fails to parse instead of asking for gigabytes
     fh.seek(ci.chunk_start_offset + 9)
-    chunk = Chunk.read(ReadDataStream(fh))
+    chunk = Chunk.read(ReadDataStream(io.BytesIO(fh.read(ci.chunk_length - 9))))
     raw = breakup_data(chunk)
     pairs = []
     if ci.message_index_offsets:
@@ -532,6 +538,9 @@ def _chunk_messages(fh: Any, ci: ChunkIndex, wanted: dict[int, ChannelInfo]
                 continue
             fh.seek(off)
             op, ln = struct.unpack("<BQ", fh.read(9))
+            if ln > size - off - 9:
+                raise RecordingError(f"message index at offset {off} claims {ln} bytes, past the end "
+                                     f"of the file")
             body = fh.read(ln)
             if op != Opcode.MESSAGE_INDEX or len(body) != ln or ln < 6:
                 raise RecordingError(f"bad message index at offset {off}")
@@ -674,6 +683,7 @@ class RecoveryReport:
     lost_ranges_ns: list[tuple[int, int]] = field(default_factory=list)  # log-time ranges hit
     lost_unknown: bool = False  # damage whose message count cannot be known
     notes: list[str] = field(default_factory=list)
+    output: str = ""  # the file written (a directory as ``dst`` gets a timestamped name inside it)
 
     @property
     def damaged(self) -> bool:
@@ -729,6 +739,9 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
     src, dst = Path(src), Path(dst)
     if dst.exists() and src.resolve() == dst.resolve():
         raise RecordingError("recover: output must differ from input")
+    from .paths import resolve_record_path
+
+    dst = resolve_record_path(dst, overwrite=overwrite)  # a directory -> a new file inside it
     _open_buffer(src)[0].close()  # fail before creating any output
     res = ScanResult()
     defs = _Definitions()
@@ -783,6 +796,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
         w.close()
     rep = _report(res, defs, summary, seqs, pending)
     rep.notes = notes + rep.notes
+    rep.output = str(w.path)
     return rep
 
 
