@@ -90,6 +90,8 @@ def test_nonfinite_input_holds_the_last_correction_and_limits_hold():
     last = c.correction_rad_s
     assert c.update(math.nan, 12.5) == 12.5 and c.rejected == 1 and c.correction_rad_s == last
     assert math.isnan(c.update(8000.0, math.inf))
+    # a NaN torque used to answer the bare reference even above max_setpoint_rad_s
+    assert c.update(math.nan, 20.0) == 14.0 and c.update(math.inf, -3.0) == 0.0
 
 
 @pytest.mark.parametrize("bad", [dict(gain_rad_s_per_nm=-1.0), dict(gain_rad_s_per_nm=math.nan),

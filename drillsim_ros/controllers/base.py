@@ -58,8 +58,10 @@ class TorqueFeedbackController:
         """Speed setpoint [rad/s] for this period from the surface torque [N m] and reference [rad/s]."""
         t, ref = float(surface_torque_nm), float(reference_rad_s)
         if not (math.isfinite(t) and math.isfinite(ref)):
-            self.rejected += 1
-            return ref if math.isfinite(ref) else math.nan
+            self.rejected += 1  # filter state untouched; the reference is sent, within the limits
+            if not math.isfinite(ref):
+                return math.nan
+            return min(max(ref, self.min_setpoint_rad_s), self.max_setpoint_rad_s) if self.enabled else ref
         if not self._started:
             self.filter.reset(t)
             self._started = True
