@@ -134,7 +134,7 @@ def test_map_layout_files_progress_and_agreement(sweep_node, tmp_path):
     assert wait_for(lambda: any(d["state"] == "done" for d in c.diag), 5.0)
 
 
-def test_bad_grid_and_bad_parameters_refused(sweep_node):
+def test_bad_grid_and_bad_parameters_refused(sweep_node, tmp_path):
     c = sweep_node(sim_time_s=18.0, settle_time_s=2.0, rpm_min=60.0, rpm_max=60.0, wob_min_kn=100.0,
                    wob_max_kn=100.0)
     assert c.set(rpm_min=200.0) == [True]  # in range, but above rpm_max: run refuses it
@@ -153,7 +153,15 @@ def test_bad_grid_and_bad_parameters_refused(sweep_node):
     assert c.set(settle_time_s=2.0, scheduler="localhost:8786") == [True, True]
     r = c.run()
     assert not r.success and "tcp://" in r.message, r.message
-    assert c.set(scheduler="") == [True]
+    assert c.set(scheduler="", monte_carlo=100, rpm_min=1.0, rpm_max=1000.0, rpm_step=1.0,
+                 wob_min_kn=0.0, wob_max_kn=999.0, wob_step_kn=1.0) == [True] * 8
+    r = c.run()  # 1e6 points x 100 runs: was "started", then a failed job
+    assert not r.success and "runs exceed" in r.message, r.message
+    assert c.set(monte_carlo=0, rpm_min=60.0, rpm_max=60.0, wob_min_kn=100.0, wob_max_kn=100.0,
+                 output_dir="/proc/no_such_dir") == [True] * 6
+    r = c.run()  # an unwritable output directory is refused before the job, not after it
+    assert not r.success and "/proc" in r.message, r.message
+    assert c.set(output_dir=str(tmp_path / "out")) == [True]
     r = c.run()
     assert r.success, r.message
     assert wait_for(lambda: c.maps, 60.0)

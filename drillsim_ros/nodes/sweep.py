@@ -84,7 +84,7 @@ from ..sweep.executors import (
     run_mc_map,
 )
 from ..sweep.grid import MAX_GRID_POINTS, GridError, arange_inclusive, validate_axis
-from ..sweep.montecarlo import MAX_SAMPLES, MonteCarloSpec
+from ..sweep.montecarlo import MAX_RUNS, MAX_SAMPLES, MonteCarloSpec
 
 __all__ = ["SweepNode", "main"]
 
@@ -194,11 +194,18 @@ class SweepNode(Node):
             mc = MonteCarloSpec(n_samples=int(self._p("monte_carlo")), b0_cv=self._p("b0_cv"),
                                 b0_corr_s=self._p("b0_corr_s"), beta1_cv=self._p("beta1_cv"),
                                 seed=int(self._p("seed"))).validate(spec)
+            runs = rpm.size * wob.size * mc.n_samples
+            if runs > MAX_RUNS:  # refused here, not as a failed job after ~/run said "started"
+                raise ValueError(f"{rpm.size * wob.size} points x {mc.n_samples} runs = {runs} runs exceed "
+                                 f"the limit of {MAX_RUNS} (~{runs * 17 / 1e9:.1f} GB of results)")
         scheduler = self._p("scheduler").strip() or None
         if scheduler is not None:
             check_scheduler_address(scheduler)
         out = Path(self._p("output_dir") or "stability_map").expanduser()
         out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".stability_map.write-test"  # the files are written after the whole job
+        probe.write_text("")
+        probe.unlink()
         return spec, rpm, wob, out, scheduler, mc
 
     # -- services --------------------------------------------------------------------------------
