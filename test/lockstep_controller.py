@@ -45,11 +45,11 @@ class TrivialController(Node):
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
             self.create_subscription(Float64, "top_drive/torque", self._store, 10)
             self.create_timer(1.0 / args.timer_hz, lambda: self._on_torque(Float64(data=self.torque)))
+        else:              # event-driven: one answer per top_drive/torque message
+            self.create_subscription(Float64, "top_drive/torque", self._on_torque, 10)
         if not args.ignore_references:
             self.create_subscription(Float64, "top_drive/speed_reference", self._on_ref, 10)
             self.create_subscription(Float64, "wob_reference", self._on_wob_ref, 10)
-        else:
-            self.create_subscription(Float64, "top_drive/torque", self._on_torque, 10)
 
     def _store(self, msg: Float64) -> None:
         self.torque = msg.data
