@@ -365,3 +365,35 @@ def test_a_phase_the_run_did_not_finish_has_no_ss():
     a, b = _mark_incomplete(phases, scn)
     assert a["complete"] and a["ss"] == 1.2
     assert not b["complete"] and b["ss"] is None and b["time_to_suppress_s"] is None
+
+
+def test_sigkill_of_evaluate_leaves_no_controller_running(tmp_path):
+    """evaluate killed with SIGKILL (no cleanup of its own): a controller that ignores SIGTERM and
+    SIGINT was left running for ever (PR_SET_PDEATHSIG sends only SIGTERM); the run's watchdog now
+    stops every process of the run."""
+    pidfile = tmp_path / "ctl.pid"
+    stubborn = tmp_path / "stubborn.py"
+    stubborn.write_text("import os, signal, time\n"
+                        "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+                        "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+                        f"open({str(pidfile)!r}, 'w').write(str(os.getpid()))\n"
+                        "time.sleep(600)\n")
+    p = subprocess.Popen([sys.executable, "-m", "drillsim_ros", "evaluate", "--scenario", "paper_rig",
+                          "--out", str(tmp_path / "out"), "--controller", f"python {stubborn}"],
+                         cwd=REPO, env=exe_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_for(lambda: pidfile.exists() and pidfile.read_text(), 60.0)
+        pid = int(pidfile.read_text())
+        p.kill()
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+    def gone() -> bool:
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+        except OSError:
+            return True
+    assert wait_for(gone, 20.0), f"controller {pid} still running"
+    assert wait_for(lambda: _procs_mentioning(str(tmp_path)) == [], 10.0), _procs_mentioning(str(tmp_path))

@@ -128,6 +128,53 @@ def _start(c: ChildSpec, env: dict[str, str], log_cap_bytes: int | None = None) 
     c.pump.start()
 
 
+# Watchdog run beside every run (no RUN_MARK in its own environment): when evaluate dies without
+# cleaning up (SIGKILL, OOM), PR_SET_PDEATHSIG / a changed parent id wakes it, and it stops every
+# process still tagged with the run's mark: SIGTERM, then SIGKILL after a grace period. Children
+# that ignore SIGTERM, and grandchildren outside their process group, are not left running.
+_REAPER = r"""
+import os, signal, sys, time
+tag, parent, grace = sys.argv[1].encode(), int(sys.argv[2]), float(sys.argv[3])
+def marked():
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit() and int(d) != os.getpid():
+            try:
+                with open(f"/proc/{d}/environ", "rb") as fh:
+                    if tag in fh.read().split(b"\0"):
+                        out.append(int(d))
+            except OSError:
+                pass
+    return out
+def sweep(*_):
+    for sig, wait in ((signal.SIGTERM, grace), (signal.SIGKILL, 2.0)):
+        end = time.monotonic() + wait
+        while (pids := marked()) and time.monotonic() < end:
+            for pid in pids:
+                try:
+                    os.kill(pid, sig)
+                except OSError:
+                    pass
+            time.sleep(0.1)
+    os._exit(0)
+signal.signal(signal.SIGTERM, sweep)
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+while os.getppid() == parent:
+    time.sleep(0.5)
+sweep()
+"""
+
+
+def _start_reaper(env: dict[str, str], grace_s: float = 5.0) -> subprocess.Popen | None:
+    """The watchdog above for this run's mark; None where there is no /proc (not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    clean = {k: v for k, v in env.items() if k != RUN_MARK}
+    return subprocess.Popen([sys.executable, "-c", _REAPER, f"{RUN_MARK}={env[RUN_MARK]}", str(os.getpid()),
+                             str(grace_s)], env=clean, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=_child_setup)
+
+
 def _marked_pids(mark: str) -> list[int]:
     """Processes (Linux /proc) whose environment holds ``RUN_MARK=mark``: every descendant of a run,
     also one that left its process group (setsid, double fork) and was re-parented to init."""
@@ -216,6 +263,7 @@ def run_scenario_processes(sim_argv: list[str], controllers: list[list[str]], lo
             for i, argv in enumerate(controllers)]
     t0 = time.monotonic()
     error: str | None = None
+    reaper = _start_reaper(env)
     try:
         _start(sim, env)
         for c in ctls:
@@ -242,14 +290,14 @@ def run_scenario_processes(sim_argv: list[str], controllers: list[list[str]], lo
     except KeyboardInterrupt:
         stop([sim], grace_s=10.0)
         stop(ctls, grace_s=3.0)
-        _finish(env, [sim, *ctls])
+        _finish(env, [sim, *ctls], reaper)
         raise
     except OSError as exc:
         error = f"cannot start {exc.filename or 'a child process'}: {exc.strerror or exc}"
     wall = time.monotonic() - t0
     stop([sim], grace_s=10.0)
     stop(ctls, grace_s=5.0)
-    strays = _finish(env, [sim, *ctls])
+    strays = _finish(env, [sim, *ctls], reaper)
     if strays:
         note = (f"killed {len(strays)} stray process(es) the controller(s) left outside their process "
                 f"group (pids {', '.join(map(str, strays[:10]))})")
@@ -269,10 +317,15 @@ def _drain(c: ChildSpec) -> None:
         c.pump.join(timeout=2.0)  # the log holds the dead child's last words before they are quoted
 
 
-def _finish(env: dict[str, str], children: list[ChildSpec]) -> list[int]:
-    """Kill what escaped the process groups, then let the log pumps reach the end of their pipes."""
+def _finish(env: dict[str, str], children: list[ChildSpec], reaper: subprocess.Popen | None) -> list[int]:
+    """Kill what escaped the process groups, then let the log pumps reach the end of their pipes;
+    the watchdog is not needed any more."""
     strays = kill_marked(env[RUN_MARK]) if sys.platform.startswith("linux") else []
     for c in children:
         if c.pump is not None:
             c.pump.join(timeout=5.0)
+    if reaper is not None:
+        with contextlib.suppress(OSError):
+            reaper.kill()
+        reaper.wait()
     return strays
