@@ -146,11 +146,15 @@ class SimNode(Node):
     def _listening(self) -> bool:
         return any(p.get_subscription_count() > 0 for p in self.pubs)
 
-    def check_unique_name(self, wait_s: float = 1.5) -> None:
-        """StartupError if another node of this name and namespace is on the domain."""
-        time.sleep(max(0.0, self._created + wait_s - time.monotonic()))   # discovery
-        if (reason := name_taken(self)) is not None:
-            raise StartupError(reason)
+    def check_unique_name(self, wait_s: float = 3.0) -> None:
+        """StartupError if another node of this name and namespace shows up on the domain's graph
+        within ``wait_s`` of wall time after this node was created (discovery)."""
+        while True:
+            if (reason := name_taken(self)) is not None:
+                raise StartupError(reason)
+            if time.monotonic() >= self._created + wait_s:
+                return
+            time.sleep(0.1)
 
     # -- subscriptions (executor thread): O(1) per message -------------------------------------
     def _on_speed(self, data: bytes) -> None:
