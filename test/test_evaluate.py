@@ -329,7 +329,7 @@ def _evaluate_main(*args: str) -> tuple[int, str]:
     (["--timeout-s", "0"], "--timeout-s"), (["--timeout-s", "nan"], "--timeout-s"),
     (["--domain-id", "-1"], "--domain-id"), (["--domain-id", "99999"], "--domain-id"),
     (["--json", "/proc"], "is a directory"), (["--json", "/proc/x/y.json"], "--json"),
-    (["--sim-param", ":=3"], "NAME:=VALUE")])
+    (["--sim-param", ":=3"], "NAME:=VALUE"), (["--sim-param", "nosuch:=1"], "unknown sim parameter")])
 def test_evaluate_refuses_bad_arguments_before_running(tmp_path, extra, needle):
     code, err = _evaluate_main("--controller", "python -c pass", "--scenario", "paper_rig",
                                "--out", str(tmp_path / "out"), *extra)
@@ -397,3 +397,19 @@ def test_sigkill_of_evaluate_leaves_no_controller_running(tmp_path):
             return True
     assert wait_for(gone, 20.0), f"controller {pid} still running"
     assert wait_for(lambda: _procs_mentioning(str(tmp_path)) == [], 10.0), _procs_mentioning(str(tmp_path))
+
+
+@pytest.mark.parametrize("params, needle", [
+    ("{no_such_param: 3}", "unknown sim parameter 'no_such_param'"),
+    ("{beta1: abc}", "beta1 must be a float"),
+    ("{lockstep_timeout_s: .nan}", "lockstep_timeout_s must be in"),
+    ("{model: linear}", "model must be one of")])
+def test_bad_scenario_sim_parameters_are_refused_once_before_any_run(tmp_path, params, needle):
+    """They failed every run (exit 1, one sim start per controller) instead of being bad input."""
+    scn = tmp_path / "bad.yaml"
+    scn.write_text(f"sim_parameters: {params}\ninitial: {{speed_rpm: 120.0, wob_kn: 245.0}}\n"
+                   "phases:\n  - {duration_s: 1.0}\n")
+    code, err = _evaluate_main("--controller", "python -c pass", "--scenario", str(scn),
+                               "--out", str(tmp_path / "out"))
+    assert code == 2 and needle in err, err
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())

@@ -60,6 +60,33 @@ MAX_SCENARIO_S = 86_400.0  # one day of sim time: beyond it a lock-step run is n
 DOMAIN_ID_MAX = 232        # FastDDS' default port mapping (see runner.DOMAIN_RANGE)
 
 
+def _check_sim_parameters(values: dict[str, Any], where: str) -> None:
+    """Names, types, ranges and choices of sim parameters against the sim's own table
+    (nodes/sim.py PARAMETERS), so a bad scenario is refused once, before any run, instead of
+    failing every run; ValueError naming ``where`` and the parameter."""
+    from ..nodes.sim import PARAMETERS
+
+    for name, v in values.items():
+        spec = PARAMETERS.get(name)
+        if spec is None:
+            known = ", ".join(sorted(PARAMETERS))
+            raise ValueError(f"{where}: unknown sim parameter {name!r} (known: {known})")
+        d = spec.default
+        ok = (isinstance(v, bool) if isinstance(d, bool) else
+              isinstance(v, (int, float)) and not isinstance(v, bool) if isinstance(d, float) else
+              isinstance(v, int) and not isinstance(v, bool) if isinstance(d, int) else
+              isinstance(v, str) if isinstance(d, str) else True)
+        if not ok:
+            raise ValueError(f"{where}: sim parameter {name} must be a {type(d).__name__}, got {v!r}")
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and spec.lo is not None and \
+                not (spec.lo <= v <= spec.hi):  # also NaN
+            raise ValueError(f"{where}: sim parameter {name} must be in [{spec.lo:g}, {spec.hi:g}], "
+                             f"got {v!r}")
+        if spec.choices and v not in spec.choices:
+            raise ValueError(f"{where}: sim parameter {name} must be one of {', '.join(spec.choices)}, "
+                             f"got {v!r}")
+
+
 def _check_writable_dir(d: Path, what: str) -> None:
     """Create ``d`` and probe that a file can be written in it; ValueError naming ``what``."""
     try:
@@ -127,6 +154,12 @@ def run_evaluation(controllers: list[str], scenario: str, out: Path, *, json_pat
     for sp in sim_params:
         if ":=" not in sp or not sp.split(":=", 1)[0].strip():
             raise ValueError(f"--sim-param {sp!r}: expected NAME:=VALUE")
+    _check_sim_parameters(scn.sim_parameters, f"scenario {scn.name!r} sim_parameters")
+    from ..nodes.sim import PARAMETERS
+
+    for sp in sim_params:
+        if (name := sp.split(":=", 1)[0].strip()) not in PARAMETERS:
+            raise ValueError(f"--sim-param {sp!r}: unknown sim parameter {name!r}")
     if scn.duration_s > MAX_SCENARIO_S:
         raise ValueError(f"scenario {scn.name!r} lasts {scn.duration_s:g} s of sim time, more than the "
                          f"{MAX_SCENARIO_S:g} s evaluate runs")
