@@ -413,3 +413,48 @@ def test_bad_scenario_sim_parameters_are_refused_once_before_any_run(tmp_path, p
                                "--out", str(tmp_path / "out"))
     assert code == 2 and needle in err, err
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def _foreign_recording(path: Path, events: list, nan_at: int | None = None) -> Path:
+    """A sim-like recording another tool could have written: joint_states plus arbitrary events."""
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from drillsim_ros.recording import McapRecorder
+
+    r = McapRecorder(path)
+    r.add_topic("/joint_states", "sensor_msgs/msg/JointState", QoSProfile(depth=10))
+    r.add_topic("/events", "std_msgs/msg/String", QoSProfile(depth=10))
+    for e in events:
+        r.write("/events", String(data=e if isinstance(e, str) else json.dumps(e)), log_time_ns=0)
+    for i in range(1, 2000):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(i * 10_000_000, 1_000_000_000)
+        m.velocity = [12.0, math.nan if i == nan_at else 12.0 + 5.0 * math.sin(i * 0.01)]
+        m.effort = [8000.0, 3000.0]
+        r.write("/joint_states", m, log_time_ns=i * 10_000_000)
+    r.close()
+    return path
+
+
+@pytest.mark.parametrize("events, nan_at, needle", [
+    ([{"event": "phase", "sim_time_s": "abc", "name": "x"}, {"event": "phase", "sim_time_s": 5.0}],
+     None, None),
+    (["{not json", [1, 2], {"event": "start", "scenario": {"a": 1}}], None, None),
+    ([{"event": "phase", "sim_time_s": 1e308, "name": "late"}], None, "no recorded phase overlaps"),
+    ([], 500, "non-finite"),
+])
+def test_analyze_of_odd_foreign_recordings_never_tracebacks(tmp_path, capsys, events, nan_at, needle):
+    """Event JSON with a string time (ValueError in a sort), a dict as scenario (TypeError) and
+    NaN samples (ValueError from the JSON writer) were tracebacks; a phase beyond the data gave an
+    empty scorecard with exit 0."""
+    from drillsim_ros.evaluate.analyze import main as analyze_main
+
+    rec = _foreign_recording(tmp_path / "x.mcap", events, nan_at)
+    code = analyze_main([str(rec), "--no-figures", "--json", str(tmp_path / "a.json")])
+    err = capsys.readouterr().err
+    if needle is None:
+        assert code == 0 and json.loads((tmp_path / "a.json").read_text())["runs"][0]["phases"], err
+    else:
+        assert code == 2 and needle in err, err

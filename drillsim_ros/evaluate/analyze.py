@@ -22,13 +22,17 @@ def analyze(paths: list[Path], out: Path | None, json_path: Path | None = None,
             figures: bool = True) -> dict[str, Any]:
     """Scorecard dict (evaluate's JSON layout, ``controller`` null) for the recordings; writes
     report.md/PNGs into ``out`` when given. AnalysisError (ValueError) if a file cannot be analysed."""
-    from .data import load_run
+    from .data import AnalysisError, load_run, segments
     from .report import score, write_comparison_figure, write_figure, write_markdown
 
     runs = [load_run(p) for p in paths]
     scen = sorted({r.scenario for r in runs if r.scenario})
     card: dict[str, Any] = {"scenario": ", ".join(scen) if scen else None, "runs": []}
     figs: dict[str, str] = {}
+    for p, run in zip(paths, runs):
+        if not segments(run):
+            raise AnalysisError(f"{p}: no recorded phase overlaps the {run.time_s.size} samples "
+                                f"({run.time_s[0]:.6g}..{run.time_s[-1]:.6g} s): nothing to score")
     for i, (p, run) in enumerate(zip(paths, runs)):
         card["runs"].append({"controller": None, "ok": True, "error": None,
                              "lockstep_timeouts": run.lockstep_timeouts, "wall_s": None, "mcap": str(p),

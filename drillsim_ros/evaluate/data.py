@@ -111,7 +111,7 @@ def load_run(path: str | Path) -> RunData:
                     ev = json.loads(msg.data)
                 except ValueError:
                     continue
-                if isinstance(ev, dict) and "event" in ev:
+                if (ev := _clean_event(ev)) is not None:
                     events.append(ev)
             elif topic == dg_t:
                 for status in msg.status:
@@ -120,7 +120,11 @@ def load_run(path: str | Path) -> RunData:
         raise AnalysisError(f"{p}: cannot read the recording ({exc})") from None
     if len(rows) < 2:
         raise AnalysisError(f"{p}: {len(rows)} joint_states samples, too few to analyse")
-    a = np.array(rows)
+    a = np.array(rows, dtype=float)
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        raise AnalysisError(f"{p}: {int(bad.sum())} of {len(a)} joint_states samples hold non-finite "
+                            f"values (first at t = {a[bad][0, 0]:.6g} s): not a record that can be scored")
     order = np.argsort(a[:, 0], kind="stable")
     a = a[order]
     t = a[:, 0]
@@ -136,6 +140,25 @@ def load_run(path: str | Path) -> RunData:
                    surface_torque_nm=a[:, 3], bit_torque_nm=a[:, 4], speed_reference_rad_s=ref,
                    setpoint_time_s=sp[:, 0] * 1e-9, setpoint_rad_s=sp[:, 1], events=events,
                    diagnostics=diag, complete=not p.name.endswith(".part"))
+
+
+def _clean_event(ev: Any) -> dict | None:
+    """An ``events`` message as the sim writes it, or None: other tools' JSON may hold anything, so
+    ``event`` must be a string, ``sim_time_s`` a finite number (else it is dropped), ``scenario`` /
+    ``name`` strings, ``index`` an int and ``controller_on`` a bool, or they are removed."""
+    if not isinstance(ev, dict) or not isinstance(ev.get("event"), str):
+        return None
+    out = dict(ev)
+    ts = out.get("sim_time_s")
+    if "sim_time_s" in out and not (isinstance(ts, (int, float)) and not isinstance(ts, bool)
+                                    and math.isfinite(ts)):
+        del out["sim_time_s"]
+    for key, typ in (("scenario", str), ("name", str), ("index", int), ("controller_on", bool)):
+        if key in out and (not isinstance(out[key], typ) or (typ is int and isinstance(out[key], bool))):
+            del out[key]
+    if out["event"] in ("phase", "reset", "end") and "sim_time_s" not in out:
+        return None  # a phase boundary without a usable time cannot place anything
+    return out
 
 
 def segments(run: RunData) -> list[Segment]:
