@@ -215,6 +215,18 @@ def test_free_running_warns_once_and_reset_is_an_event(start_exe, tmp_path):
             pub.publish(Float64(data=OMEGA0))
             spin_until(lambda: False, 0.2)
         assert spin_until(lambda: events and events[0]["event"] == "start", 10)
+        # back to real time (x2) so this probe receives every state around the reset
+        from rcl_interfaces.msg import Parameter as ParameterMsg
+        from rcl_interfaces.msg import ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        pcli = node.create_client(SetParameters, "/drillsim/set_parameters")
+        assert pcli.wait_for_service(timeout_sec=10)
+        pf = pcli.call_async(SetParameters.Request(parameters=[ParameterMsg(
+            name="real_time_factor", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                          double_value=2.0))]))
+        assert spin_until(pf.done, 10) and pf.result().results[0].successful
+        spin_until(lambda: False, 1.0)
         assert cli.wait_for_service(timeout_sec=10)
         fut = cli.call_async(Trigger.Request())
         assert spin_until(fut.done, 10) and fut.result().success
