@@ -189,3 +189,14 @@ def test_empty_out_is_refused(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main([*BASE, "--out", ""]) == 2
     assert "--out" in capsys.readouterr().err and not (tmp_path / "stability_map.csv").exists()
+
+
+def test_a_list_axis_has_the_same_size_limit_as_a_range():
+    """20 000 comma-separated values were accepted although START:STOP:STEP stops at 10 000."""
+    from drillsim_ros.sweep.grid import MAX_AXIS_POINTS, GridError, parse_axis
+
+    text = ",".join(f"{1 + 0.01 * i:.2f}" for i in range(MAX_AXIS_POINTS + 1))
+    with pytest.raises(GridError, match="exceed the limit"):
+        parse_axis(text, "--rpm", 1.0, 1000.0, min_inclusive=True)
+    ok = ",".join(text.split(",")[:MAX_AXIS_POINTS])
+    assert parse_axis(ok, "--rpm", 1.0, 1000.0, min_inclusive=True).size == MAX_AXIS_POINTS

@@ -48,6 +48,8 @@ def validate_axis(values: np.ndarray, name: str, minimum: float, maximum: float,
     v = np.asarray(values, dtype=float).ravel()
     if v.size == 0:
         raise GridError(f"{name}: no values")
+    if v.size > MAX_AXIS_POINTS:  # a LIST as well as START:STOP:STEP
+        raise GridError(f"{name}: {v.size} values exceed the limit of {MAX_AXIS_POINTS}")
     if not np.all(np.isfinite(v)):
         raise GridError(f"{name}: values must be finite")
     if v.size > 1 and not np.all(np.diff(v) > 0):
