@@ -458,3 +458,16 @@ def test_analyze_of_odd_foreign_recordings_never_tracebacks(tmp_path, capsys, ev
         assert code == 0 and json.loads((tmp_path / "a.json").read_text())["runs"][0]["phases"], err
     else:
         assert code == 2 and needle in err, err
+
+
+def test_analyze_flags_a_cut_off_recording_that_is_not_named_part(tmp_path, capsys):
+    """A finished-looking name (x.mcap) cut in half was scored as a whole recording, no note."""
+    from drillsim_ros.evaluate.analyze import main as analyze_main
+
+    rec = _foreign_recording(tmp_path / "whole.mcap", [])
+    data = rec.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) * 2 // 3])
+    assert analyze_main([str(cut), "--no-figures", "--json", str(tmp_path / "a.json")]) == 0
+    run = json.loads((tmp_path / "a.json").read_text())["runs"][0]
+    assert run["complete"] is False and "cut off" in run["error"], run

@@ -40,7 +40,7 @@ def analyze(paths: list[Path], out: Path | None, json_path: Path | None = None,
                              "phases": score(run)})
         notes = []
         if not run.complete:
-            notes.append("unfinished recording (.part): complete chunks analysed")
+            notes.append("unfinished recording (.part, or cut off: no summary): its complete chunks analysed")
         cut = [ph["name"] for ph in card["runs"][-1]["phases"] if not ph.get("complete", True)]
         if cut:
             notes.append(f"the recording ends inside phase {cut[-1]!r} (no later phase or end event): "

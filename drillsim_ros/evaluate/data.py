@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ..recording import RecordingError, channels, read_messages
+from ..recording import RecordingError, channels, is_complete, read_messages
 from .metrics import Segment
 
 __all__ = ["AnalysisError", "RunData", "load_run", "segments"]
@@ -139,7 +139,7 @@ def load_run(path: str | Path) -> RunData:
     return RunData(path=str(p), time_s=t, top_speed_rad_s=a[:, 1], bit_speed_rad_s=a[:, 2],
                    surface_torque_nm=a[:, 3], bit_torque_nm=a[:, 4], speed_reference_rad_s=ref,
                    setpoint_time_s=sp[:, 0] * 1e-9, setpoint_rad_s=sp[:, 1], events=events,
-                   diagnostics=diag, complete=not p.name.endswith(".part"))
+                   diagnostics=diag, complete=not p.name.endswith(".part") and is_complete(p))
 
 
 def _clean_event(ev: Any) -> dict | None:
