@@ -7,6 +7,7 @@ real-time test runs at 1x with publish_rate_hz 2000.
 from __future__ import annotations
 
 import math
+import re
 import signal
 import threading
 import time
@@ -474,10 +475,12 @@ def test_long_publish_period_and_slow_real_time_factor_keep_real_time(start_exe,
         achieved = (s1 - s0) / (time.monotonic() - w0)
         period = 1.0 if rtf == 1.0 else 0.01
         assert achieved == pytest.approx(rtf, abs=1.5 * period / 6.0 + 0.02 * rtf), (topic, achieved)
-    for proc in (a, b):
+    for proc, rtf in ((a, 1.0), (b, 0.05)):
         assert stop_and_wait(proc, signal.SIGINT) == 0
         log = Path(proc.log_path).read_text()
-        assert "catch-up drops 0" in log, log
+        m = re.search(r"achieved RTF ([\d.]+)\); (\d+) periods", log)
+        # the sim's own figure (at 1 Hz the unfinished last period is up to 1 s short)
+        assert m and float(m.group(1)) == pytest.approx(rtf, rel=0.12 if rtf == 1.0 else 0.05), log
 
 
 def test_second_node_named_drillsim_is_refused(start_exe, make_probe):

@@ -146,7 +146,7 @@ class SimNode(Node):
     def _listening(self) -> bool:
         return any(p.get_subscription_count() > 0 for p in self.pubs)
 
-    def check_unique_name(self, wait_s: float = 3.0) -> None:
+    def check_unique_name(self, wait_s: float = 4.0) -> None:
         """StartupError if another node of this name and namespace shows up on the domain's graph
         within ``wait_s`` of wall time after this node was created (discovery)."""
         while True:
