@@ -77,8 +77,9 @@ def test_losing_the_only_worker_is_reported_and_fails_in_seconds():
             killer.start()
             t0 = time.monotonic()
             with pytest.raises(SchedulerError, match="no workers"):
-                run_map(spec, np.array([60.0, 120.0]), np.array([100.0]), scheduler=cluster.scheduler_address,
-                        log=msgs.append, no_worker_timeout_s=3.0)
+                # 2000 points x 3600 s (~1.4e10 point-steps): the C kernel finished 2 points before the kill
+                run_map(spec, np.linspace(60.0, 160.0, 50), np.linspace(100.0, 250.0, 40),
+                        scheduler=cluster.scheduler_address, log=msgs.append, no_worker_timeout_s=3.0)
             elapsed = time.monotonic() - t0
         finally:
             if w.poll() is None:
