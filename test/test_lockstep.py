@@ -59,7 +59,8 @@ def f64(data: bytes) -> float:
 
 
 def run_scenario(start_exe, controller, tmp_path: Path, name: str, *ctl_args: str,
-                 extra: tuple[str, ...] = (), controllers: tuple[tuple[str, ...], ...] | None = None):
+                 extra: tuple[str, ...] = (), controllers: tuple[tuple[str, ...], ...] | None = None,
+                 expect_code: int = 0):
     bag = tmp_path / f"{name}.mcap"
     sim = start_exe("sim", "--ros-args", "-p", "lockstep:=true", "-p", f"scenario:={SHORT}",
                     "-p", f"record:={bag}", "-p", "publish_rate_hz:=100.0", *extra)
@@ -72,7 +73,7 @@ def run_scenario(start_exe, controller, tmp_path: Path, name: str, *ctl_args: st
         c.terminate()
         c.wait(10)
     log = Path(sim.log_path).read_text()
-    assert code == 0, log
+    assert code == expect_code, log
     return read_mcap(bag), log
 
 
@@ -171,10 +172,19 @@ def test_use_sim_time_timer_controller_works(start_exe, controller, tmp_path):
 def test_lockstep_timeouts_are_counted_and_a_vanished_controller_is_not_waited_for(
         start_exe, controller, tmp_path):
     rec, log = run_scenario(start_exe, controller, tmp_path, "silent", "--answer-first", "340",
-                            extra=("-p", "lockstep_timeout_s:=0.1"))
+                            extra=("-p", "lockstep_timeout_s:=0.1",
+                                   "-p", "lockstep_max_consecutive_timeouts:=0"))
     d = last_diag(rec)
     assert d["lockstep_timeouts"] == "10", d          # states at 3.40 ... 3.49 s got no answer
     assert "no answer on speed" in log
+    # a connected controller that stopped answering ends the run (exit 3) instead of costing
+    # lockstep_timeout_s of wall time per period forever
+    rec, log = run_scenario(start_exe, controller, tmp_path, "stopped", "--answer-first", "100",
+                            extra=("-p", "lockstep_timeout_s:=0.1",
+                                   "-p", "lockstep_max_consecutive_timeouts:=4"), expect_code=3)
+    assert "stopped answering" in log and last_diag(rec)["lockstep_timeouts"] == "4"
+    ends = [e for e in (json.loads(_string(b)) for _, b in rec["/events"]) if e["event"] == "end"]
+    assert ends and ends[-1]["reason"] == "controller stopped answering", ends
     rec, log = run_scenario(start_exe, controller, tmp_path, "gone", "--stop-after", "100")
     d = last_diag(rec)
     assert int(d["lockstep_disconnects"]) == 1 and int(d["lockstep_timeouts"]) <= 1, d

@@ -400,6 +400,13 @@ def test_lockstep_gate_answers_extras_timeouts_and_disconnects():
     g.answer("speed")
     assert g.wait(stop)
     assert g.counters()["lockstep_periods"] == 4
+    g2 = LockstepGate(lambda: dict(conn), lambda: True, timeout_s=0.01, poll_s=0.005, settle_s=0.0,
+                      max_consecutive_timeouts=2)
+    for answered, gave_up in ((False, False), (True, False), (False, False), (False, True)):
+        g2.open()
+        if answered:
+            g2.answer("speed")
+        assert g2.wait(stop) == answered and g2.gave_up == gave_up   # only timeouts in a row count
     g0 = LockstepGate(lambda: {"speed": False, "wob": False}, lambda: False, min_controllers=0,
                       settle_s=0.0)
     assert g0.wait_ready(stop)                         # nothing to wait for: starts at once

@@ -91,3 +91,11 @@ def test_shipped_scenarios_load():
     for f in files:
         s = Scenario.load(f.stem)
         assert s.duration_s > 0 and s.phases
+
+
+def test_exponent_without_a_dot_is_a_number(tmp_path):
+    """PyYAML reads ``1e2`` (no dot) as a string (YAML 1.1); a scenario takes it as the number."""
+    p = tmp_path / "e.yaml"
+    p.write_text("initial: {speed_rpm: 1.2e2, wob_kn: 245}\nphases:\n  - {duration_s: 2e1, speed_rpm: 1e2}\n")
+    s = Scenario.load(str(p))
+    assert s.duration_s == 20.0 and s.phases[0].speed_to_rad_s == pytest.approx(rpm_to_rad_s(100.0))

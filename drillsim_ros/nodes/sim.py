@@ -29,6 +29,9 @@ PARAMETERS: dict[str, Spec] = {
                      "(docs/sim_node.md)", read_only=True),
     "lockstep_timeout_s": Spec(2.0, "lock-step: wall time to wait for an answer before proceeding "
                                "(counted) [s]", 0.001, 3600.0),
+    "lockstep_max_consecutive_timeouts": Spec(
+        10, "lock-step: periods in a row without an answer after which the run ends with exit code 3 "
+        "(a connected controller that stopped answering); 0 = never", 0, 1000000, read_only=True),
     "lockstep_min_controllers": Spec(1, "lock-step: setpoint topics with a publisher needed to start",
                                      0, 2, read_only=True),
     "lockstep_start_settle_s": Spec(0.5, "lock-step: wall time for discovery to settle before t = 0 [s]",
@@ -96,7 +99,8 @@ def _clean(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the node until SIGINT/SIGTERM (or the scenario's end); exit code 0, 1 or 2."""
+    """Run the node until SIGINT/SIGTERM (or the scenario's end); exit code 0, 1 (failure),
+    2 (bad start-up input) or 3 (lock-step controller stopped answering)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     head = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
     if "-h" in head or "--help" in head:  # before any rclpy import: fast

@@ -82,7 +82,9 @@ class SimNode(Node):
         self.gate = LockstepGate(self._connected, self._listening,
                                  min_controllers=get["lockstep_min_controllers"],
                                  settle_s=get["lockstep_start_settle_s"],
-                                 timeout_s=get["lockstep_timeout_s"]) if get["lockstep"] else None
+                                 timeout_s=get["lockstep_timeout_s"],
+                                 max_consecutive_timeouts=get["lockstep_max_consecutive_timeouts"],
+                                 ) if get["lockstep"] else None
         try:
             self.recorder = open_recorder(get["record"], get["record_overwrite"], self, SETPOINT_QOS,
                                           STATE_QOS, DIAG_QOS, EVENTS_QOS) if get["record"] else None
@@ -250,12 +252,13 @@ class SimNode(Node):
         self.runner.start()
 
     def shutdown(self) -> int:
-        """Stop stepping, log the summary, finish the recording; exit code 0 or 1 (idempotent)."""
+        """Stop stepping, log the summary, finish the recording; exit code 0, 1 (failure) or 3
+        (lock-step controller stopped answering) (idempotent)."""
         if self._exit_code is not None:
             return self._exit_code
         self.runner.stop()
         self.get_logger().info(self.runner.summary())
-        code = 1 if self.runner_error is not None else 0
+        code = 1 if self.runner_error is not None else (3 if self.runner.gave_up else 0)
         if self.recorder is not None:
             try:
                 self.recorder.close()

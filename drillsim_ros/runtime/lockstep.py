@@ -11,6 +11,9 @@ Semantics (the node wires the callables to ROS; see docs/sim_node.md, "Lock-step
 - :meth:`LockstepGate.wait` returns once every connected kind has answered, or after ``timeout_s``
   of wall time (counted in ``timeouts``; the sim proceeds with the last setpoints). A kind whose
   publishers all disappear during a wait is no longer waited for (counted in ``disconnects``).
+- Give up: ``max_consecutive_timeouts`` timeouts in a row (a controller that is connected but has
+  stopped answering) set ``gave_up``; the loop then ends the run with an error instead of costing
+  ``timeout_s`` of wall time per period forever. 0 = never give up.
 - Start: :meth:`wait_ready` blocks until at least ``min_controllers`` kinds are connected and
   ``listening()`` (a state topic has a subscriber), then for ``settle_s`` of wall time (discovery
   completes both ways), re-checking the condition at the end. ``min_controllers`` 0: start after
@@ -53,9 +56,14 @@ class LockstepGate:
 
     def __init__(self, connected: Callable[[], dict[str, bool]], listening: Callable[[], bool],
                  *, min_controllers: int = 1, settle_s: float = 0.5, timeout_s: float = 2.0,
-                 poll_s: float = 0.05, clock: Callable[[], float] = time.monotonic) -> None:
-        if min_controllers < 0 or settle_s < 0.0 or not timeout_s > 0.0 or not poll_s > 0.0:
-            raise ValueError("need min_controllers >= 0, settle_s >= 0, timeout_s > 0, poll_s > 0")
+                 poll_s: float = 0.05, max_consecutive_timeouts: int = 10,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if min_controllers < 0 or settle_s < 0.0 or not timeout_s > 0.0 or not poll_s > 0.0 \
+                or max_consecutive_timeouts < 0:
+            raise ValueError("need min_controllers >= 0, settle_s >= 0, timeout_s > 0, poll_s > 0, "
+                             "max_consecutive_timeouts >= 0")
+        self.max_consecutive_timeouts = int(max_consecutive_timeouts)
+        self.consecutive_timeouts = 0
         self._connected_fn = connected
         self._listening_fn = listening
         self.min_controllers = int(min_controllers)
@@ -142,8 +150,22 @@ class LockstepGate:
         with self._lock:
             return self._required - self._answered
 
+    @property
+    def gave_up(self) -> bool:
+        """``max_consecutive_timeouts`` periods in a row timed out (0 = never)."""
+        m = self.max_consecutive_timeouts
+        return m > 0 and self.consecutive_timeouts >= m
+
     def wait(self, stop: threading.Event) -> bool:
         """Wait for this period's answers; True if complete, False on timeout or stop."""
+        ok = self._wait(stop)
+        if ok:
+            self.consecutive_timeouts = 0
+        elif not stop.is_set():
+            self.consecutive_timeouts += 1
+        return ok
+
+    def _wait(self, stop: threading.Event) -> bool:
         if not self._missing():
             return True
         self.waits += 1

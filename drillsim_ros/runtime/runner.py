@@ -142,6 +142,7 @@ class RigRunner:
         self._win_timeouts = 0
         self.published = 0
         self.failed_periods = 0
+        self.gave_up = False  # lock-step ended because the controller stopped answering
         self.finished = False            # the scenario ran to its end
         self._connected: dict[str, bool] = {"speed": False, "wob": False}
         self._connected_at = -math.inf
@@ -408,6 +409,15 @@ class RigRunner:
                                   f"within {gate.timeout_s:g} s at sim time {s.time_ns * 1e-9:.3f} s "
                                   f"({gate.timeouts} timeout(s) so far); proceeding with the last setpoints")
                     self._diag_requested = True
+                    if gate.gave_up:
+                        self.gave_up = True
+                        self._log("error", f"lock-step: the controller on "
+                                  f"{', '.join(gate.last_timeout_kinds)} stopped answering "
+                                  f"({gate.consecutive_timeouts} periods in a row without an answer "
+                                  f"within {gate.timeout_s:g} s); ending the run (exit code 3)")
+                        self._event("end", reason="controller stopped answering",
+                                    scenario=None if self.scenario is None else self.scenario.name)
+                        break
             else:
                 self.failed_periods += 1
                 self._diag_requested = True

@@ -23,6 +23,7 @@ the phase start and carries over (initially ``sim_parameters.rock_strength_facto
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,7 +82,12 @@ def _ramp(t: float, start: float, ramp: float, a: float, b: float) -> float:
     return a + (b - a) * max(t - start, 0.0) / ramp
 
 
+_YAML12_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _num(where: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, str) and _YAML12_FLOAT.fullmatch(value.strip()):
+        value = float(value)  # PyYAML (YAML 1.1) reads 1e12 (no dot) as a string; YAML 1.2 as a number
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(f"{where} must be a number, got {value!r}")
     x = float(value)
