@@ -206,3 +206,84 @@ def test_decision_reproducible_across_thread_counts(tmp_path) -> None:
             if isinstance(v, float):
                 assert f"{v:.3g}" == f"{fb['params'][k]:.3g}", (k, v, fb["params"][k])
     assert [r["p_value"] for r in a["rejected"]] == [r["p_value"] for r in b["rejected"]]
+
+
+# --- second adversarial pass (ADV2): each of these gave a confident answer or a confusing refusal before
+def _sine_record(n: int = 5500, clip: bool = False) -> Record:
+    t = np.arange(n) * 0.02
+    w = 10.0 + 12.0 * np.sin(2 * np.pi * 0.1 * t)
+    return Record(t, np.maximum(w, 0.0) if clip else w, 8000.0 + 2000.0 * np.cos(2 * np.pi * 0.1 * t),
+                  np.full(n, 10.0), np.full(n, 245e3), source="sine")
+
+
+@pytest.mark.parametrize(("factors", "needle"), [
+    ({"bit_speed_rad_s": 1e-6, "surface_speed_rad_s": 1e-6}, "outside [0.1, 30] rad/s"),  # scaled
+    ({"bit_speed_rad_s": 30 / np.pi * 0.5, "surface_speed_rad_s": 30 / np.pi * 0.5}, "in RPM"),  # 50 RPM
+    ({"bit_torque_nm": -1.0}, "torque sign flipped"),
+])
+def test_speed_scale_and_torque_sign_refused(base_record, factors, needle) -> None:
+    """A bit speed in RPM (here a slow record whose peaks stay below the 200 rad/s bound), a speed
+    scaled to 1e-5 rad/s, or a flipped torque sign were diagnosed confidently before."""
+    with pytest.raises(DiagnosisInputError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+        segment(_scaled(base_record, **factors))
+
+
+@pytest.mark.parametrize(("factors", "wob_opt"), [
+    ({"wob_n": 1e-3}, None),          # WOB in kN
+    ({"bit_torque_nm": 1e-3}, None),  # torque in kN m against a WOB in N
+    ({}, 245.0),                      # --wob-n given in kN on a record without a WOB column
+])
+def test_torque_per_wob_units_refused(base_record, factors, wob_opt) -> None:
+    rec = _scaled(base_record, **factors)
+    if wob_opt is not None:
+        rec.wob_n = None
+    with pytest.raises(DiagnosisInputError, match="Check the units"):
+        pipeline.diagnose(rec, pipeline.DiagnoseOptions(wob_n=wob_opt, simulate=False))
+
+
+def test_pure_sine_speed_refused() -> None:
+    """A bit speed that is a sine through zero (no stick) gave 'rock_variability, 90 % gain'."""
+    with pytest.raises(DiagnosisInputError, match="does not stick"):
+        segment(_sine_record())
+
+
+def test_lab_record_passes_new_checks() -> None:
+    """The checks above must not refuse the real UFRJ rig record (0.004 m torque/WOB, no backward sticks)."""
+    p = Path("/work/shared/data/ufrj-lab-rig-175.csv")
+    if not p.exists():
+        pytest.skip("lab data not on this machine")
+    from drillsim_ros.diagnosis.record import check_torque_per_wob
+
+    rec = load_csv(p)
+    check_torque_per_wob(rec, rec.wob_n)
+    assert segment(rec).n_cycles > 50
+
+
+def test_csv_bom_read_and_wrong_separator_named(tmp_path, base_record) -> None:
+    """An Excel UTF-8 BOM was refused as 'missing time_s'; a ';' CSV now gets the separator named."""
+    p = _csv(tmp_path, base_record)
+    txt = p.read_text()
+    bom = tmp_path / "bom.csv"
+    bom.write_text(txt, encoding="utf-8-sig")
+    assert load_csv(bom).n == base_record.n
+    semi = tmp_path / "semi.csv"
+    semi.write_text(txt.replace(",", ";"))
+    with pytest.raises(DiagnosisInputError, match="separated by ';'"):
+        load_csv(semi)
+
+
+def test_truncated_mcap_flagged(tmp_path) -> None:
+    """A cut-off recording (no footer) was analysed without a word; now a note says it is incomplete."""
+    from mcap.writer import Writer
+
+    from drillsim_ros.diagnosis.mcap_input import _incomplete
+
+    p = tmp_path / "ok.mcap"
+    with p.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="", library="t")
+        w.finish()
+    assert not _incomplete(p)
+    cut = tmp_path / "cut.mcap.part"
+    cut.write_bytes(p.read_bytes()[:-20])
+    assert _incomplete(cut)

@@ -42,7 +42,7 @@ def load_csv(path: str | Path) -> Record:
     """Read a CSV with a header row (columns: see REQUIRED_COLUMNS / OPTIONAL_COLUMNS; others ignored)."""
     p = Path(path)
     try:
-        fh = p.open(newline="")
+        fh = p.open(newline="", encoding="utf-8-sig")  # a BOM (Excel export) is dropped
     except OSError as exc:
         raise DiagnosisInputError(f"cannot read {p}: {exc.strerror}") from None
     with fh:
@@ -54,6 +54,11 @@ def load_csv(path: str | Path) -> Record:
         except (csv.Error, UnicodeDecodeError) as exc:
             raise DiagnosisInputError(f"{p}: cannot parse the header row: {exc}") from None
         missing = [c for c in REQUIRED_COLUMNS if c not in header]
+        if missing and len(header) == 1 and (sep := next((c for c in ";\t|" if c in header[0]), None)):
+            raise DiagnosisInputError(
+                f"{p}: the header {header[0]!r} is separated by {sep!r}; the CSV must be comma-separated "
+                "with '.' as the decimal mark"
+            )
         if missing:
             raise DiagnosisInputError(
                 f"{p}: missing required column(s) {', '.join(missing)} in the header "

@@ -37,6 +37,16 @@ def _held(t_ns: np.ndarray, src_t: list[int], src_v: list[float]) -> np.ndarray 
     return sv[np.clip(i, 0, sv.size - 1)]
 
 
+def _incomplete(path: Path) -> bool:
+    """True when the file does not end with the MCAP magic (a finished file always does)."""
+    try:
+        with path.open("rb") as fh:
+            fh.seek(max(0, path.stat().st_size - 8))
+            return fh.read(8) != b"\x89MCAP0\r\n"
+    except OSError:
+        return True
+
+
 def _diag_values(msg) -> dict[str, str]:
     out: dict[str, str] = {}
     for st in getattr(msg, "status", []) or []:
@@ -113,6 +123,11 @@ def read_mcap_record(path: Path) -> Record:
             notes.append("WOB from the sim node's /diagnostics (wob_setpoint_n; no /wob_setpoint message)")
     else:
         notes.append("WOB from /wob_setpoint")
+    if _incomplete(path):
+        notes.append(
+            f"INCOMPLETE recording: {path.name} does not end with the MCAP footer (cut off, e.g. a .part "
+            "file of a run that did not finish); only its complete chunks were analysed"
+        )
     if from_sim:
         notes.append("recorded by the sim node: raw instantaneous samples, no smoothing window estimated")
     return Record((ts - ts[0]) * 1e-9, w, T, surf, wob, source=str(path), notes=notes,

@@ -18,7 +18,7 @@ from drillsim_ros.model.laws import WOB_REF_N
 
 from .chain import MeasurementChain
 from .fitting import CAUSES, Data, Fit, b0_segments, law_of, predict, prepare
-from .record import DiagnosisInputError, Record
+from .record import DiagnosisInputError, Record, check_torque_per_wob
 from .segment import MIN_CYCLES, Segmentation, segment
 from .selection import ALPHA, N_FOLDS, Selection, is_marginal, select_causes
 
@@ -195,6 +195,7 @@ def diagnose(rec: Record, opts: DiagnoseOptions | None = None) -> Diagnosis:
         )
     omega_in, omega_src = _constant_or_column(rec, "surface_speed_rad_s", opts.surface_speed_rad_s)
     wob_in, wob_src = _constant_or_column(rec, "wob_n", opts.wob_n)
+    check_torque_per_wob(rec, wob_in)
     seg = segment(rec, float(np.mean(omega_in)) if omega_in is not None else None, opts.min_cycles)
     d, used = prepare(rec, seg, opts.max_cycles, opts.wob_n)
     if used.size < seg.n_cycles:

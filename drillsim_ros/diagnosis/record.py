@@ -24,6 +24,7 @@ __all__ = [
     "DiagnosisInputError",
     "Record",
     "check_magnitudes",
+    "check_torque_per_wob",
     "validate_record",
 ]
 
@@ -35,6 +36,15 @@ MAX_SPEED_RAD_S = 200.0  # ~1900 RPM; drill bits turn at most a few hundred RPM
 MAX_TORQUE_NM = 1.0e6  # field bit torques are ~1e4 N m; 1e6 N m would shear any drill pipe
 MAX_WOB_N = 1.0e7  # 1000 t
 MIN_RATE_HZ = 1.0  # below 1 Hz no stick/slip transition (tens of ms to ~1 s) is resolved
+# Mean surface (or bit) speed of a record with stick-slip: ~1 RPM .. ~290 RPM. Stick-slip is a
+# low-speed phenomenon (field 30-150 RPM, the UFRJ rig ~75 RPM); a mean above 30 rad/s is most
+# likely a speed in RPM, one below 0.1 rad/s a scaling error.
+MIN_MEAN_SPEED_RAD_S = 0.1
+MAX_MEAN_SPEED_RAD_S = 30.0
+# Bit torque per WOB = friction coefficient x effective bit radius [m]: ~0.004 m on the UFRJ rig,
+# ~0.02-0.05 m on field bits (b0 / 245 kN in the paper). Outside [1e-4, 0.5] m one of the two
+# channels has the wrong unit (WOB in kN, torque in kN m, ...).
+TORQUE_PER_WOB_M = (1.0e-4, 0.5)
 
 
 class DiagnosisInputError(ValueError):
@@ -188,3 +198,18 @@ def check_magnitudes(rec: Record, loc=lambda i: f"sample {i}") -> None:
                 f"drill-string value (|{name}| <= {bound:g} {unit}); check the units and scaling of the "
                 "record"
             )
+
+
+def check_torque_per_wob(rec: Record, wob_n: np.ndarray | None) -> None:
+    """Refuse a torque/WOB pair whose ratio (median |T| / median WOB [m]) no bit produces."""
+    if wob_n is None:
+        return
+    ratio = float(np.median(np.abs(rec.bit_torque_nm)) / max(float(np.median(wob_n)), 1e-300))
+    lo, hi = TORQUE_PER_WOB_M
+    if not lo <= ratio <= hi:
+        raise DiagnosisInputError(
+            f"{rec.source}: median bit torque {np.median(np.abs(rec.bit_torque_nm)):.4g} N m per median WOB "
+            f"{np.median(wob_n):.4g} N is {ratio:.3g} m; a bit gives friction x radius in "
+            f"[{lo:g}, {hi:g}] m (~0.004 m lab rig, ~0.03 m field). Check the units: WOB in N (not kN), "
+            "torque in N m (not kN m)"
+        )

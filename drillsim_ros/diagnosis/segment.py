@@ -18,7 +18,7 @@ from scipy.signal import savgol_filter
 from drillsim_ros.model.analysis import stick_onsets
 
 from .chain import estimate_smoothing_window, runs
-from .record import DiagnosisInputError, Record
+from .record import MAX_MEAN_SPEED_RAD_S, MIN_MEAN_SPEED_RAD_S, DiagnosisInputError, Record
 
 __all__ = ["MIN_CYCLES", "STICK_FRACTION", "Segmentation", "check_signature", "segment"]
 
@@ -28,6 +28,7 @@ MIN_STICK_SLIP_HZ = 0.01  # the slowest torsional mode of a ~10 km string is ~0.
 MIN_CYCLES = 8  # one-sided paired signed-rank test on k cycles reaches p < 0.01 only for k >= 8
 STICK_FRACTION = 0.05
 REARM_FRACTION = 0.5
+MAX_BACKWARD_STICK = 0.25  # share of stick samples turning backwards (lab rig 0, a sine ~0.75)
 
 
 @dataclass
@@ -80,6 +81,12 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
             f"{rec.source}: mean speed {omega_ref_rad_s:.3g} rad/s is not positive; "
             "the diagnosis needs forward rotation with stick-slip"
         )
+    if not MIN_MEAN_SPEED_RAD_S <= omega_ref_rad_s <= MAX_MEAN_SPEED_RAD_S:
+        raise DiagnosisInputError(
+            f"{rec.source}: mean speed {omega_ref_rad_s:.4g} rad/s ({omega_ref_rad_s * 30 / np.pi:.4g} RPM) "
+            f"is outside [{MIN_MEAN_SPEED_RAD_S:g}, {MAX_MEAN_SPEED_RAD_S:g}] rad/s where stick-slip occurs; "
+            "is the speed in RPM (not rad/s), or scaled?"
+        )
     on = stick_onsets(w, omega_ref_rad_s, STICK_FRACTION, REARM_FRACTION)
     k = on.size - 1
     if k < min_cycles:
@@ -101,6 +108,19 @@ def segment(rec: Record, omega_ref_rad_s: float | None = None, min_cycles: int =
     slip = (w > STICK_FRACTION * omega_ref_rad_s) & (cycle >= 0)
     stick = (w <= STICK_FRACTION * omega_ref_rad_s) & (cycle >= 0)
     check_signature(rec, on, slip, stick, cycle)
+    back = float(np.mean(w[stick] < -STICK_FRACTION * omega_ref_rad_s)) if stick.any() else 0.0
+    if back > MAX_BACKWARD_STICK:
+        raise DiagnosisInputError(
+            f"{rec.source}: in {100 * back:.0f} % of the 'stick' samples the bit turns backwards faster than "
+            f"{STICK_FRACTION * omega_ref_rad_s:.3g} rad/s: the speed passes through zero (a sine-like "
+            "oscillation), it does not stick; no stick-slip signature"
+        )
+    t_slip = float(np.median(rec.bit_torque_nm[slip]))
+    if not t_slip > 0:
+        raise DiagnosisInputError(
+            f"{rec.source}: median bit torque in the slip phases is {t_slip:.4g} N m; the bit torque must be "
+            "positive while the bit turns forwards (it resists the rotation). Is the torque sign flipped?"
+        )
     # smoothing window from the noise in the smooth parts of the record (transitions excluded)
     smooth_parts = np.zeros(n, dtype=bool)
     for m in (slip, stick):
