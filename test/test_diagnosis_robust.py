@@ -287,3 +287,37 @@ def test_truncated_mcap_flagged(tmp_path) -> None:
     cut = tmp_path / "cut.mcap.part"
     cut.write_bytes(p.read_bytes()[:-20])
     assert _incomplete(cut)
+
+
+def test_trailing_blank_lines_accepted_inner_blank_refused(tmp_path, base_record) -> None:
+    """Blank lines at the end of an export were refused ('empty line 5502'); one inside still is."""
+    txt = _csv(tmp_path, base_record).read_text()
+    tail = tmp_path / "tail.csv"
+    tail.write_text(txt + "\n\n")
+    assert load_csv(tail).n == base_record.n
+    lines = txt.splitlines()
+    inner = tmp_path / "inner.csv"
+    inner.write_text("\n".join([*lines[:10], "", *lines[10:]]) + "\n")
+    with pytest.raises(DiagnosisInputError, match="empty line 11"):
+        load_csv(inner)
+
+
+def test_csv_reader_memory_is_a_few_bytes_per_value(tmp_path) -> None:
+    """A 10-million-row CSV peaked at 3.9 GB while being read (a Python list per row, ~80 bytes a
+    value); the reader now stores 8-byte values: peak < 5x the array it returns (was ~10x)."""
+    import tracemalloc
+
+    n = 100_000
+    t = np.arange(n) * 0.02
+    w = 10.0 + 10.0 * np.sin(t)
+    p = tmp_path / "big.csv"
+    np.savetxt(p, np.column_stack([t, w, 400.0 * w + 4000.0]), delimiter=",", fmt="%.6f",
+               header="time_s,bit_speed_rad_s,bit_torque_nm", comments="")
+    tracemalloc.start()
+    try:
+        rec = load_csv(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert rec.n == n
+    assert peak < 5 * n * 3 * 8, f"peak {peak / 1e6:.1f} MB for {n * 3 * 8 / 1e6:.1f} MB of data"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -66,11 +67,15 @@ def load_csv(path: str | Path) -> Record:
             )
         wanted = [c for c in (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS) if c in header]
         idx = [header.index(c) for c in wanted]
-        rows: list[list[float]] = []
+        rows = array("d")  # flat, 8 bytes a value (a list of lists costs ~10x: 10 M rows -> 4 GB)
         try:
+            blank = None  # first empty line: allowed only at the end of the file (exports often add some)
             for r, row in enumerate(reader):
                 if not row or all(not c.strip() for c in row):
-                    raise DiagnosisInputError(f"{p}: empty line {_line(r)} (data row {r + 1})")
+                    blank = r if blank is None else blank
+                    continue
+                if blank is not None:
+                    raise DiagnosisInputError(f"{p}: empty line {_line(blank)} (data row {blank + 1})")
                 vals = []
                 for c, j in zip(wanted, idx):
                     try:
@@ -87,12 +92,12 @@ def load_csv(path: str | Path) -> Record:
                             f"{row[j]!r} is not a number"
                         ) from None
                     vals.append(v)
-                rows.append(vals)
+                rows.extend(vals)
         except (csv.Error, UnicodeDecodeError) as exc:
             raise DiagnosisInputError(f"{p}: cannot parse CSV near line {reader.line_num}: {exc}") from None
     if not rows:
         raise DiagnosisInputError(f"{p}: no data rows after the header")
-    a = np.asarray(rows, dtype=float)
+    a = np.frombuffer(rows, dtype=float).reshape(-1, len(wanted))
     col = {c: a[:, k].copy() for k, c in enumerate(wanted)}
     rec = Record(
         col["time_s"],
