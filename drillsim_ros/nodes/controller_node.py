@@ -17,7 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -27,6 +27,7 @@ from std_msgs.msg import Float64, String
 from ..controllers.base import TorqueFeedbackController
 from ..runtime.cdr import float64_cdr, float64_from_cdr
 from .controller_params import COMMON_PARAMETERS, Param
+from .params import declare_all
 
 __all__ = ["ControllerNode", "spin"]
 
@@ -42,13 +43,7 @@ class ControllerNode(Node):
         super().__init__(name)
         self._params = {**COMMON_PARAMETERS, **parameters}
         self._build = build
-        for pname, p in self._params.items():
-            d = ParameterDescriptor(name=pname, description=p.description, read_only=p.read_only)
-            if p.lo is not None:
-                d.floating_point_range = [FloatingPointRange(from_value=float(p.lo), to_value=float(p.hi),
-                                                             step=0.0)]
-            self.declare_parameter(pname, p.default, d)
-        self.values = {n: self.get_parameter(n).value for n in self._params}
+        self.values = declare_all(self, self._params)  # ValueError naming the parameter
         self.controller, summary = build(self.values)
         self.controller.enabled = bool(self.values["enabled"])
         self.reference_rad_s = float(self.values["speed_reference_rad_s"])

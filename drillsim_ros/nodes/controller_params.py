@@ -3,23 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
 
 from ..controllers.base import MAX_SETPOINT_RAD_S
+from .params import Spec as Param  # one parameter-table type for every node
+from .params import usage as _usage
 
 __all__ = ["COMMON_PARAMETERS", "Param", "usage"]
-
-
-@dataclass(frozen=True)
-class Param:
-    """A node parameter: default (its type is the parameter's type), description with unit, range."""
-
-    default: Any
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    read_only: bool = False
 
 
 COMMON_PARAMETERS: dict[str, Param] = {
@@ -39,12 +28,6 @@ COMMON_PARAMETERS: dict[str, Param] = {
 }
 
 
-
 def usage(head: str, own: dict[str, Param]) -> str:
     """``head`` then every parameter (own first, then the common ones) with default, range, text."""
-    lines = [head]
-    for n, p in {**own, **COMMON_PARAMETERS}.items():
-        rng = f" [{p.lo:g}, {p.hi:g}]" if p.lo is not None else ""
-        lines.append(f"  {n:26s} default {p.default!r}{rng}{' (read-only)' if p.read_only else ''}\n"
-                     f"      {p.description}")
-    return "\n".join(lines)
+    return head + "\n" + _usage({**own, **COMMON_PARAMETERS})
