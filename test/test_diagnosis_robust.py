@@ -321,3 +321,13 @@ def test_csv_reader_memory_is_a_few_bytes_per_value(tmp_path) -> None:
         tracemalloc.stop()
     assert rec.n == n
     assert peak < 5 * n * 3 * 8, f"peak {peak / 1e6:.1f} MB for {n * 3 * 8 / 1e6:.1f} MB of data"
+
+
+def test_torque_not_explained_refused(base_record) -> None:
+    """Torque from another part of the run (rolled by half the record) was named 'rock_variability,
+    b0_cv 0.34, 26 % gain'; a b0_cv above 0.3 is not rock, and a final model that explains < 30 % of
+    the held-out slip torque is refused."""
+    rec = _scaled(base_record)
+    rec.bit_torque_nm = np.roll(rec.bit_torque_nm, rec.n // 2)
+    with pytest.raises(DiagnosisInputError, match=r"explains .* of the slip-phase torque variance"):
+        pipeline.diagnose(rec, pipeline.DiagnoseOptions(simulate=False))

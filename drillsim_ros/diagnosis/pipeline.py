@@ -24,6 +24,9 @@ from .selection import ALPHA, N_FOLDS, Selection, is_marginal, select_causes
 
 __all__ = ["DiagnoseOptions", "Diagnosis", "diagnose"]
 
+MIN_EXPLAINED = 0.3  # held-out R^2 of the final model on slip torque (lab rig 0.77; synthetic records
+# >= 0.9 when their hidden causes are found, 0.33 on one paper-law draw where none was)
+
 
 @dataclass
 class DiagnoseOptions:
@@ -208,6 +211,17 @@ def diagnose(rec: Record, opts: DiagnoseOptions | None = None) -> Diagnosis:
             "WOB unknown: the law is fitted at the reference 245 kN (b0 is the record's torque scale)"
         )
     sel = select_causes(d, opts.candidates, opts.alpha, opts.min_gain_pct)
+    explained = 1.0 - (sel.final.heldout_rmse_nm / max(float(np.std(d.T[d.fit])), 1e-300)) ** 2
+    if not explained >= MIN_EXPLAINED:
+        raise DiagnosisInputError(
+            f"{rec.source}: the best model ({sel.final.fit.spec.law_name}) explains {100 * explained:.0f} % "
+            "of "
+            f"the slip-phase torque variance on held-out cycles (needs >= {100 * MIN_EXPLAINED:g} %): the "
+            "torque does not follow the bit speed by any candidate model (channels misaligned or from "
+            "different runs, a wrong WOB column, noise, or a law none of the candidates describes); no "
+            "honest "
+            "diagnosis is possible"
+        )
     base = sel.baseline
     base_resid = d.T - predict(base.fit, d)
     ffit = sel.final.fit

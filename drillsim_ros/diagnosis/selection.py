@@ -166,6 +166,10 @@ class Selection:
 # Practical relevance floors: an effect smaller than this is not a finding whatever its p-value
 # (beta1: a +-3 % loop on the fraction term; b0_cv: a 2 % spread of the rock strength).
 RELEVANCE_FLOORS = {"hysteresis": ("beta1", 0.03), "rock_variability": ("b0_cv", 0.02)}
+# Plausibility ceiling: a rock strength that varies by more than 30 % between half slip phases
+# (seconds) is not rock (field draws 0.04-0.14): it is a torque channel the law does not explain
+# (channels misaligned, from different runs); the per-segment b0 then only fits noise.
+B0_CV_MAX = 0.3
 
 
 def _relevance(e: Evaluation, d: Data) -> None:
@@ -184,6 +188,9 @@ def _relevance(e: Evaluation, d: Data) -> None:
             if tag not in e.fit.implausible:
                 e.fit.implausible.append(tag)
                 e.fit.at_bounds.append(f"{name}={v:.3g} below the relevance floor {floor:g}")
+        if name == "b0_cv" and v > B0_CV_MAX and f"b0_cv>{B0_CV_MAX:g}" not in e.fit.implausible:
+            e.fit.implausible.append(f"b0_cv>{B0_CV_MAX:g}")
+            e.fit.at_bounds.append(f"b0_cv={v:.3g} above the plausibility ceiling {B0_CV_MAX:g}")
 
 
 def _supported(c: Comparison, alpha_eff: float, min_gain_pct: float) -> bool:
