@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Callable
+from typing import Any
 
 from ..controllers.base import MAX_SETPOINT_RAD_S
 from .params import Spec as Param  # one parameter-table type for every node
 from .params import usage as _usage
 
-__all__ = ["COMMON_PARAMETERS", "Param", "usage"]
+__all__ = ["COMMON_PARAMETERS", "Param", "controller_main", "usage"]
 
 
 COMMON_PARAMETERS: dict[str, Param] = {
@@ -31,3 +34,19 @@ COMMON_PARAMETERS: dict[str, Param] = {
 def usage(head: str, own: dict[str, Param]) -> str:
     """``head`` then every parameter (own first, then the common ones) with default, range, text."""
     return head + "\n" + _usage({**own, **COMMON_PARAMETERS})
+
+
+def controller_main(name: str, head: str, own: dict[str, Param], build: Callable[[dict[str, Any]], Any],
+                    argv: list[str] | None) -> int:
+    """``main`` of a controller node: fast ``--help`` (no rclpy), argument check, then spin."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    plain = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if "-h" in plain or "--help" in plain:
+        print(usage(head, own))
+        return 0
+    if plain:
+        print(f"{name}: unexpected arguments {plain} (parameters go after --ros-args)", file=sys.stderr)
+        return 2
+    from .controller_node import ControllerNode, spin
+
+    return spin(name, argv, lambda: ControllerNode(name, own, build))

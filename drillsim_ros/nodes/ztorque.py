@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from .controller_params import Param, usage
+from .controller_params import Param, controller_main
 
 __all__ = ["OWN_PARAMETERS", "main"]
 
@@ -57,17 +57,7 @@ def _build(v: dict[str, Any]):
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    plain = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
-    if "-h" in plain or "--help" in plain:
-        print(usage(USAGE, OWN_PARAMETERS))
-        return 0
-    if plain:
-        print(f"{NAME}: unexpected arguments {plain} (parameters go after --ros-args)", file=sys.stderr)
-        return 2
-    from .controller_node import ControllerNode, spin
-
-    return spin(NAME, argv, lambda: ControllerNode(NAME, OWN_PARAMETERS, _build))
+    return controller_main(NAME, USAGE, OWN_PARAMETERS, _build, argv)
 
 
 if __name__ == "__main__":

@@ -29,13 +29,18 @@ import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["KINDS", "LockstepGate"]
+__all__ = ["KINDS", "LockstepGate", "Wakeup"]
 
 KINDS = ("speed", "wob")
 
 
-class _Signal:
-    """Auto-reset wake-up: ``set`` releases a held lock, ``wait`` re-acquires it (with timeout)."""
+class Wakeup:
+    """Auto-reset wake-up signal: a held lock that ``set`` releases and ``wait`` re-acquires.
+
+    ``threading.Event.wait`` builds a Condition waiter per call and costs ~4x the CPU of a
+    plain timed lock acquire at 2 kHz; this is as cheap as ``time.sleep`` but can be interrupted.
+    Used by the lock-step gate and the runner's pacing sleep.
+    """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -44,10 +49,11 @@ class _Signal:
     def set(self) -> None:
         try:
             self._lock.release()
-        except RuntimeError:  # already set
+        except RuntimeError:  # already signalled
             pass
 
     def wait(self, timeout_s: float) -> bool:
+        """Sleep up to ``timeout_s``; True if woken by ``set`` (the signal is consumed)."""
         return self._lock.acquire(timeout=max(timeout_s, 0.0))
 
 
@@ -72,7 +78,7 @@ class LockstepGate:
         self.poll_s = float(poll_s)
         self._clock = clock
         self._lock = threading.Lock()
-        self._signal = _Signal()
+        self._signal = Wakeup()
         self._answered: set[str] = set()
         self._required: frozenset[str] = frozenset()
         self._connected: dict[str, bool] = dict.fromkeys(KINDS, False)

@@ -32,7 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from .lockstep import LockstepGate
+from .lockstep import LockstepGate, Wakeup
 from .pacer import Pacer
 from .scenario import Scenario
 from .session import RigSample, RigSession, law_label
@@ -48,28 +48,6 @@ def steps_per_period(publish_rate_hz: float, dt_s: float) -> int:
     if not (math.isfinite(publish_rate_hz) and publish_rate_hz > 0.0):
         raise ValueError(f"publish_rate_hz must be finite and > 0, got {publish_rate_hz}")
     return max(1, round(1.0 / (publish_rate_hz * dt_s)))
-
-
-class _Wakeup:
-    """Auto-reset wake-up signal: a held lock that ``set`` releases and ``wait`` re-acquires.
-
-    ``threading.Event.wait`` builds a Condition waiter per call and costs ~4x the CPU of a
-    plain timed lock acquire at 2 kHz; this is as cheap as ``time.sleep`` but can be interrupted.
-    """
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._lock.acquire()
-
-    def set(self) -> None:
-        try:
-            self._lock.release()
-        except RuntimeError:  # already signalled
-            pass
-
-    def wait(self, timeout_s: float) -> bool:
-        """Sleep up to ``timeout_s``; True if woken by ``set`` (the signal is consumed)."""
-        return self._lock.acquire(timeout=max(timeout_s, 0.0))
 
 
 @dataclass(frozen=True)
@@ -132,7 +110,7 @@ class RigRunner:
         self.health_checks = tuple(health_checks)
         self._clock = clock
         self._stop = threading.Event()
-        self._wake = _Wakeup()
+        self._wake = Wakeup()
         self._requests: deque[Callable[[], None]] = deque()
         self._diag_requested = False
         self._thread: threading.Thread | None = None
