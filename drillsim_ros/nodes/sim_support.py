@@ -14,7 +14,7 @@ from ..runtime.cdr import CdrTemplate
 
 _R, _V, _TL = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
 SETPOINT_QOS = QoSProfile(depth=10, reliability=_R, durability=_V)  # default-QoS and latched publishers
-STATE_QOS = QoSProfile(depth=100, reliability=_R, durability=_V)
+STATE_QOS = QoSProfile(depth=1000, reliability=_R, durability=_V)  # 0.5 s of slack for a slow reader at 2 kHz
 DIAG_QOS = QoSProfile(depth=10, reliability=_R, durability=_V)
 EVENTS_QOS = QoSProfile(depth=50, reliability=_R, durability=_TL)
 
