@@ -183,13 +183,10 @@ def dynamics_metrics(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float
     return out
 
 
-def torque_curve(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, edges: np.ndarray,
-                 guard: int = 3) -> np.ndarray:
-    """Median torque per speed bin and acceleration branch on slip samples, shape (2, len(edges) - 1).
-
-    Slip = bit speed above 5 % of Omega, ``guard`` samples from every transition left out; the
-    acceleration sign from a quadratic Savitzky-Golay derivative over ~40 ms. NaN: < 5 samples.
-    """
+def _slip_acceleration(w: np.ndarray, dt_s: float, omega_ref: float,
+                       guard: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bit acceleration [rad/s^2] (quadratic Savitzky-Golay derivative over ~40 ms) and the mask of
+    slip samples (above 5 % of Omega) at least ``guard`` samples from a transition; shapes (n,)."""
     from scipy.signal import savgol_filter
 
     nsg = max(5, round(0.04 / dt_s) | 1)
@@ -199,6 +196,17 @@ def torque_curve(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, ed
     for s, e in zip(*runs(slip)):
         ok[s: min(e, s + guard)] = False
         ok[max(s, e - guard): e] = False
+    return a, ok
+
+
+def torque_curve(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, edges: np.ndarray,
+                 guard: int = 3) -> np.ndarray:
+    """Median torque per speed bin and acceleration branch on slip samples, shape (2, len(edges) - 1).
+
+    Slip = bit speed above 5 % of Omega, ``guard`` samples from every transition left out; the
+    acceleration sign from a quadratic Savitzky-Golay derivative over ~40 ms. NaN: < 5 samples.
+    """
+    a, ok = _slip_acceleration(w, dt_s, omega_ref, guard)
     out = np.full((2, edges.size - 1), np.nan)
     b = np.clip(np.searchsorted(edges, w, side="right") - 1, 0, edges.size - 2)
     inside = ok & (w >= edges[0]) & (w <= edges[-1])
@@ -218,15 +226,7 @@ def loop_width(w: np.ndarray, T: np.ndarray, dt_s: float, omega_ref: float, edge
     Per cycle, over 5 speed bins (every other of ``edges``) that both branches cover; the median over
     cycles is robust to rock changes inside single cycles (which draw loops of either sign).
     """
-    from scipy.signal import savgol_filter
-
-    nsg = max(5, round(0.04 / dt_s) | 1)
-    a = savgol_filter(w, nsg, 2, deriv=1, delta=dt_s) if w.size > nsg else np.gradient(w, dt_s)
-    slip = w > STICK_FRACTION * omega_ref
-    ok = slip.copy()
-    for s, e in zip(*runs(slip)):
-        ok[s: min(e, s + guard)] = False
-        ok[max(s, e - guard): e] = False
+    a, ok = _slip_acceleration(w, dt_s, omega_ref, guard)
     ed = edges[::2] if edges.size > 4 else edges
     b = np.clip(np.searchsorted(ed, w, side="right") - 1, 0, ed.size - 2)
     on = stick_onsets(w, omega_ref, STICK_FRACTION)
